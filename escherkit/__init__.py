@@ -1,0 +1,22 @@
+"""escherkit: generative Escher meshes, tiles that always tile the plane.
+
+    import escherkit as ek
+    group = ek.get_group("632")
+    mesh = ek.make_mesh(group, 40)
+    emb = ek.OrbifoldTutte(mesh, group)
+    V = emb()                        # (n, 2) float64, a valid tile for any emb.theta
+    ek.check_tile(mesh, group, V).ok
+"""
+
+from .checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
+from .embedding import OrbifoldTutte, TutteSystem, theta_from_weights, weights_from_theta
+from .groups import GroupSpec, get_group, group_names
+from .mesh import TileMesh, make_mesh
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "GroupSpec", "OrbifoldTutte", "TileMesh", "TileReport", "TutteSystem", "check_tile",
+    "get_group", "group_names", "make_mesh", "signed_areas", "theta_from_weights",
+    "tile_copies", "tiling_overlap_gap", "weights_from_theta",
+]

@@ -1,0 +1,449 @@
+"""The differentiable orbifold Tutte embedding (paper, Sec. 3.3).
+
+Vertex positions ``V(theta)`` solve one sparse linear system: the boundary conditions of
+the group (paper, Eq. 1) and the harmonic equations of a Laplacian whose directed edge
+weights are ``w = 0.05 + 0.9 * sigmoid(theta)`` (Eq. 2).  Unknowns are interleaved,
+``x = [x_0, y_0, x_1, y_1, ...]``.  The system matrix is ``A(w) = A_0 + sum_e w_e A_e``;
+its non-zero pattern is fixed, so assembling it is one sparse mat-vec.  The forward pass
+factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
+``A^T lambda = dL/dx`` of the backward pass: ``dL/dw_e = -lambda^T A_e x``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import torch
+
+from .groups import GroupSpec, get_group
+from .groups import isometry as iso
+from .mesh import TileMesh
+
+W_MIN, W_SPAN = 0.05, 0.9
+
+
+def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
+    """Edge weights ``0.05 + 0.9 * sigmoid(theta)`` in (0.05, 0.95)."""
+    return W_MIN + W_SPAN * torch.sigmoid(theta)
+
+
+def theta_from_weights(w) -> np.ndarray:
+    """Inverse of :func:`weights_from_theta`; ``w`` must lie strictly in (0.05, 0.95)."""
+    w = np.asarray(w, dtype=np.float64)
+    if np.any(w <= W_MIN) or np.any(w >= W_MIN + W_SPAN):
+        raise ValueError(f"weights must lie in ({W_MIN}, {W_MIN + W_SPAN}), got "
+                         f"[{w.min():.4g}, {w.max():.4g}]")
+    p = (w - W_MIN) / W_SPAN
+    return np.log(p) - np.log1p(-p)
+
+
+@dataclass(frozen=True, eq=False)
+class CornerClass:
+    """Corners of the basic tile that are one point of the orbifold.
+
+    ``members[k]`` sits at ``isometries[k](v_rep)`` with ``rep = members[0]``.  A class is
+    *singular* (a cone point or a mirror corner, total angle below 2 pi, or below pi on a
+    mirror): it is fixed.  A *regular* class (total angle 2 pi, or pi on a mirror) moves:
+    it obeys the glued harmonic equation like any other vertex.
+    """
+
+    members: tuple
+    isometries: np.ndarray    # (c, 2, 3)
+    angle: float              # total interior angle, radians
+    mirror: int | None        # a mirror side through the representative, if any
+    singular: bool
+
+
+def corner_classes(group: GroupSpec) -> list[CornerClass]:
+    """Group the corners of ``group``'s basic tile into points of the orbifold."""
+    k = group.n_sides
+    links = {c: [] for c in range(k)}
+    for p in group.pairings:
+        a0, a1, b0, b1 = p.a, (p.a + 1) % k, p.b, (p.b + 1) % k
+        for u, v in ((a0, b0), (a1, b1)) if p.reverses_orientation else ((a0, b1), (a1, b0)):
+            links[u].append((v, p.g))
+            links[v].append((u, iso.inverse(p.g)))
+    mirror_sides = set(group.mirrors)
+    C = group.corners
+    seen, out = set(), []
+    for c0 in range(k):
+        if c0 in seen:
+            continue
+        G = {c0: iso.IDENTITY}
+        stack = [c0]
+        while stack:
+            u = stack.pop()
+            for v, g in links[u]:
+                if v not in G:
+                    G[v] = iso.compose(g, G[u])
+                    stack.append(v)
+        seen |= set(G)
+        on_mirror = [c for c in G if (c in mirror_sides or (c - 1) % k in mirror_sides)]
+        mirror_corner = any(c in mirror_sides and (c - 1) % k in mirror_sides for c in G)
+        total = float(sum(_interior_angle(C, c) for c in G))
+        full = np.pi if on_mirror else 2 * np.pi
+        singular = mirror_corner or total < full - 1e-6
+        rep = on_mirror[0] if on_mirror else c0
+        # re-base the isometries on the representative
+        base = iso.inverse(G[rep])
+        members = [rep] + sorted(c for c in G if c != rep)
+        isos = np.stack([iso.compose(G[c], base) for c in members])
+        mside = None
+        if on_mirror:
+            mside = rep if rep in mirror_sides else (rep - 1) % k
+        out.append(CornerClass(tuple(members), isos, total, mside, bool(singular)))
+    return out
+
+
+def _interior_angle(C: np.ndarray, c: int) -> float:
+    k = len(C)
+    u, w = C[(c + 1) % k] - C[c], C[c - 1] - C[c]
+    ang = np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w)
+    return float(ang if ang > 0 else ang + 2 * np.pi)
+
+
+def translation_symmetries(group: GroupSpec) -> np.ndarray:
+    """(d, 2) orthonormal directions along which translating the whole tile keeps every
+    boundary condition (d = 0, 1 or 2).  Such a group needs a gauge: one point pinned."""
+    if any(cc.singular for cc in corner_classes(group)):
+        return np.zeros((0, 2))
+    mats = [p.g[:, :2] - np.eye(2) for p in group.pairings]
+    mats += [r[:, :2] - np.eye(2) for r in group.mirror_reflections()]
+    if not mats:
+        return np.eye(2)
+    _, sv, vt = np.linalg.svd(np.concatenate(mats))
+    rank = int(np.sum(sv > 1e-9))
+    return vt[rank:]
+
+
+@dataclass(frozen=True, eq=False)
+class VertexRoles:
+    """How every vertex is constrained (index arrays into the mesh's vertices)."""
+
+    fixed: np.ndarray          # (f,) vertex ids, positions in ``fixed_pos``
+    fixed_pos: np.ndarray      # (f, 2)
+    mirror: np.ndarray         # (s,) vertex ids sliding on a line
+    mirror_point: np.ndarray   # (s, 2) a point of the line
+    mirror_dir: np.ndarray     # (s, 2) unit direction of the line
+    pair_a: np.ndarray         # (p,) vertex ids whose twin is ``pair_b``
+    pair_b: np.ndarray         # (p,)
+    pair_g: np.ndarray         # (p, 2, 3) isometry with v_b = g(v_a)
+    interior: np.ndarray       # (i,)
+    regular: tuple             # CornerClass of moving corners, with mesh vertex ids
+    gauge: np.ndarray          # (d, 2) translation directions pinned at regular[0]
+
+
+def vertex_roles(mesh: TileMesh, group: GroupSpec) -> VertexRoles:
+    """Assign each boundary vertex its boundary condition from the group's sides."""
+    V = mesh.vertices
+    classes = corner_classes(group)
+    fixed = [int(mesh.corners[c]) for cc in classes if cc.singular for c in cc.members]
+    regular = tuple(
+        CornerClass(tuple(int(mesh.corners[c]) for c in cc.members), cc.isometries,
+                    cc.angle, cc.mirror, False)
+        for cc in classes if not cc.singular)
+    mirror, mpoint, mdir = [], [], []
+    pa, pb, pg = [], [], []
+    for p in group.pairings:
+        a = mesh.sides[p.a][1:-1]
+        b = mesh.sides[p.b][1:-1]
+        if not p.reverses_orientation:
+            b = b[::-1]
+        if not np.allclose(iso.apply(p.g, V[a]), V[b], atol=1e-9):
+            raise RuntimeError(f"group {group.name}: pairing {p.a}->{p.b} does not match "
+                               "the mesh's rest positions")
+        pa += list(a)
+        pb += list(b)
+        pg += [p.g] * len(a)
+    for s in group.mirrors:
+        p0, p1 = group.side_endpoints(s)
+        d = (p1 - p0) / np.linalg.norm(p1 - p0)
+        ids = mesh.sides[s][1:-1]
+        mirror += list(ids)
+        mpoint += [p0] * len(ids)
+        mdir += [d] * len(ids)
+    interior = np.nonzero(mesh.interior)[0]
+
+    def arr(x, shape):
+        return np.asarray(x, dtype=np.float64).reshape(shape)
+
+    return VertexRoles(
+        fixed=np.array(fixed, dtype=np.int64), fixed_pos=V[fixed].copy(),
+        mirror=np.array(mirror, dtype=np.int64), mirror_point=arr(mpoint, (-1, 2)),
+        mirror_dir=arr(mdir, (-1, 2)),
+        pair_a=np.array(pa, dtype=np.int64), pair_b=np.array(pb, dtype=np.int64),
+        pair_g=arr(pg, (-1, 2, 3)), interior=interior.astype(np.int64),
+        regular=regular, gauge=translation_symmetries(group),
+    )
+
+
+class TutteSystem:
+    """The sparse system ``A(w) x = b`` of one mesh and group (assembled once).
+
+    Attributes
+    ----------
+    n : int
+        Number of vertices (the system has ``2n`` unknowns and rows).
+    n_edges : int
+        Number of directed edges, i.e. of weights.
+    constraint_rows : (r,) int64 ndarray
+        Rows that hold boundary conditions (they do not depend on ``w``).
+    """
+
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str):
+        group = get_group(group)
+        self.mesh, self.group = mesh, group
+        self.roles = roles = vertex_roles(mesh, group)
+        n, E = mesh.n_vertices, mesh.n_edges
+        self.n, self.n_edges = n, E
+        src, dst = mesh.edges[:, 0], mesh.edges[:, 1]
+        self._out_ptr = np.searchsorted(src, np.arange(n + 1))
+        rhs = np.zeros(2 * n)
+        # constant entries (row, col, value) and weighted ones (row, col, edge, coef)
+        cr, cc, cv = [], [], []
+        hr, hv, hc = [], [], []  # harmonic terms: row, vertex, component coefficients (2,)
+
+        def const(rows, cols, vals):
+            cr.append(np.asarray(rows).ravel())
+            cc.append(np.asarray(cols).ravel())
+            cv.append(np.broadcast_to(vals, np.shape(rows)).ravel().astype(np.float64))
+
+        def harmonic(rows, verts, coef):
+            hr.append(np.asarray(rows))
+            hv.append(np.asarray(verts))
+            hc.append(np.asarray(coef, dtype=np.float64).reshape(-1, 2))
+
+        ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+        # 1. interior vertices: sum_j w_ij (v_j - v_i) = 0, per coordinate
+        i = roles.interior
+        harmonic(2 * i, i, np.tile(ex, (len(i), 1)))
+        harmonic(2 * i + 1, i, np.tile(ey, (len(i), 1)))
+        # 2. fixed vertices (cone points and corners): v_i = p_i
+        f = roles.fixed
+        const(np.stack([2 * f, 2 * f + 1]), np.stack([2 * f, 2 * f + 1]), 1.0)
+        rhs[2 * f], rhs[2 * f + 1] = roles.fixed_pos[:, 0], roles.fixed_pos[:, 1]
+        # 3. mirror vertices: on the line (normal . v = c), harmonic along it
+        m = roles.mirror
+        if len(m):
+            d = roles.mirror_dir
+            nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
+            const(np.stack([2 * m, 2 * m]), np.stack([2 * m, 2 * m + 1]), nrm.T)
+            rhs[2 * m] = np.sum(nrm * roles.mirror_point, axis=1)
+            harmonic(2 * m + 1, m, d)
+        # 4. paired vertices v_b = M v_a + t: the twin equation on b's rows, and the
+        #    harmonic equation of the glued vertex, L_a + M^T L_b = 0, on a's rows
+        a, b, g = roles.pair_a, roles.pair_b, roles.pair_g
+        if len(a):
+            M, t = g[:, :, :2], g[:, :, 2]
+            for c in range(2):
+                const(2 * b + c, 2 * b + c, 1.0)
+                for dd in range(2):
+                    const(2 * b + c, 2 * a + dd, -M[:, c, dd])
+                rhs[2 * b + c] = t[:, c]
+                harmonic(2 * a + c, a, np.tile(np.eye(2)[c], (len(a), 1)))
+                harmonic(2 * a + c, b, M[:, :, c])
+        # 5. regular corner classes: members follow the representative r by their
+        #    isometry; r obeys the glued harmonic equation sum_m M_m^T L_m = 0 (its
+        #    tangential part on a mirror), except along translation symmetries of the
+        #    group, where the first class is pinned (the gauge)
+        for ci, klass in enumerate(roles.regular):
+            r = klass.members[0]
+            for m, g in zip(klass.members[1:], klass.isometries[1:]):
+                for c in range(2):
+                    const([2 * m + c], [2 * m + c], 1.0)
+                    const([2 * m + c] * 2, [2 * r, 2 * r + 1], -g[c, :2])
+                    rhs[2 * m + c] = g[c, 2]
+            if klass.mirror is not None:
+                p0, p1 = group.side_endpoints(klass.mirror)
+                tau = (p1 - p0) / np.linalg.norm(p1 - p0)
+                nrm = np.array([-tau[1], tau[0]])
+                const([2 * r, 2 * r], [2 * r, 2 * r + 1], nrm)
+                rhs[2 * r] = nrm @ p0
+                free = [tau]
+                row_of = [2 * r + 1]
+            else:
+                free = [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
+                row_of = [2 * r, 2 * r + 1]
+                if ci == 0 and len(roles.gauge) == 1:
+                    d = roles.gauge[0]
+                    free = [d, np.array([-d[1], d[0]])]
+            for row, u in zip(row_of, free):
+                pinned = ci == 0 and any(abs(abs(u @ d) - 1) < 1e-9 for d in roles.gauge)
+                if pinned or (ci == 0 and len(roles.gauge) == 2):
+                    const([row, row], [2 * r, 2 * r + 1], u)
+                    rhs[row] = u @ mesh.vertices[r]
+                else:
+                    for m, g in zip(klass.members, klass.isometries):
+                        harmonic([row], [m], g[:, :2] @ u)
+        self.rhs = rhs
+        key = src * n + dst
+        self.reverse = np.searchsorted(key, dst * n + src).astype(np.int64)
+        self.constraint_rows = np.unique(np.concatenate(cr)) if cr else np.zeros(0, np.int64)
+
+        # expand harmonic terms over the outgoing edges of their vertex
+        hr, hv, hc = np.concatenate(hr), np.concatenate(hv), np.concatenate(hc)
+        deg = self._out_ptr[hv + 1] - self._out_ptr[hv]
+        term = np.repeat(np.arange(len(hv)), deg)
+        start = np.repeat(self._out_ptr[hv], deg)
+        e = start + (np.arange(len(term)) - np.repeat(np.cumsum(deg) - deg, deg))
+        wr, wc, we, wv = [], [], [], []
+        for dcomp in range(2):
+            coef = hc[term, dcomp]
+            keep = coef != 0
+            r, ee, cf = hr[term][keep], e[keep], coef[keep]
+            wr += [r, r]
+            wc += [2 * dst[ee] + dcomp, 2 * src[ee] + dcomp]
+            we += [ee, ee]
+            wv += [cf, -cf]
+        wr, wc, we, wv = map(np.concatenate, (wr, wc, we, wv))
+        cr, cc, cv = np.concatenate(cr), np.concatenate(cc), np.concatenate(cv)
+
+        # fixed sparsity pattern, in CSC order (column-major)
+        rows = np.concatenate([cr, wr])
+        cols = np.concatenate([cc, wc])
+        key = cols * (2 * n) + rows
+        uniq, slot = np.unique(key, return_inverse=True)
+        slot = slot.ravel()
+        self.rows, self.cols = (uniq % (2 * n)).astype(np.int64), (uniq // (2 * n)).astype(
+            np.int64)
+        nnz = len(uniq)
+        self.indptr = np.searchsorted(self.cols, np.arange(2 * n + 1)).astype(np.int64)
+        self.const = np.bincount(slot[: len(cr)], weights=cv, minlength=nnz)
+        self.coef = sp.csr_matrix((wv, (slot[len(cr):], we)), shape=(nnz, E))
+        self.coef_t = self.coef.T.tocsr()
+
+    # ------------------------------------------------------------------ solving
+    def matrix(self, w: np.ndarray) -> sp.csc_matrix:
+        """The system matrix ``A(w)`` (2n, 2n), CSC."""
+        data = self.const + self.coef @ np.asarray(w, dtype=np.float64)
+        return sp.csc_matrix((data, self.rows, self.indptr), shape=(2 * self.n, 2 * self.n))
+
+    def factorize(self, w: np.ndarray):
+        """Sparse LU factors of ``A(w)``."""
+        return spla.splu(self.matrix(w), permc_spec="COLAMD")
+
+    def solve(self, w: np.ndarray) -> np.ndarray:
+        """Vertex positions (n, 2) for weights ``w`` (E,) of any sign (no validity check)."""
+        return self.factorize(w).solve(self.rhs).reshape(self.n, 2)
+
+    def weight_gradient(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``-lambda^T (dA/dw_e) x`` for every edge e, given the adjoint ``lambda``."""
+        return -(self.coef_t @ (lam[self.rows] * x[self.cols]))
+
+    # ---------------------------------------------------------------- residuals
+    def boundary_residual(self, V: np.ndarray) -> float:
+        """Largest violation of the boundary conditions (Eq. 1) by positions V (n,2)."""
+        x = np.asarray(V, dtype=np.float64).reshape(-1)
+        A0 = sp.csc_matrix((self.const, self.rows, self.indptr), shape=(2 * self.n,) * 2)
+        r = (A0 @ x - self.rhs)[self.constraint_rows]
+        return float(np.max(np.abs(r))) if len(r) else 0.0
+
+    def harmonic_residual(self, V: np.ndarray, w: np.ndarray) -> float:
+        """Largest violation of the harmonic equations (Eq. 2) for weights ``w``."""
+        x = np.asarray(V, dtype=np.float64).reshape(-1)
+        r = self.matrix(w) @ x - self.rhs
+        mask = np.ones(2 * self.n, dtype=bool)
+        mask[self.constraint_rows] = False
+        return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
+
+
+class _TutteSolve(torch.autograd.Function):
+    """x = A(w)^{-1} b with the adjoint backward; one factorisation per forward."""
+
+    @staticmethod
+    def forward(ctx, w, system):
+        wn = w.detach().cpu().numpy()
+        lu = system.factorize(wn)
+        x = lu.solve(system.rhs)
+        ctx.lu, ctx.x, ctx.system = lu, x, system
+        return torch.from_numpy(x)
+
+    @staticmethod
+    def backward(ctx, grad_x):
+        g = grad_x.detach().cpu().numpy().astype(np.float64)
+        lam = ctx.lu.solve(g, trans="T")
+        gw = ctx.system.weight_gradient(ctx.x, lam)
+        return torch.from_numpy(gw), None
+
+
+def solve_tutte(system: TutteSystem, w: torch.Tensor) -> torch.Tensor:
+    """Differentiable solve: weights (E,) or (B,E) float64 -> positions (n,2) or (B,n,2)."""
+    if w.dim() == 1:
+        return _TutteSolve.apply(w, system).reshape(system.n, 2)
+    return torch.stack([_TutteSolve.apply(wi, system) for wi in w]).reshape(-1, system.n, 2)
+
+
+class OrbifoldTutte(torch.nn.Module):
+    """Vertex positions of a valid tile as a differentiable function of edge parameters.
+
+    Parameters
+    ----------
+    mesh : TileMesh
+        From :func:`escherkit.make_mesh`.
+    group : GroupSpec or str
+        The wallpaper group whose boundary conditions the tile satisfies.
+
+    Attributes
+    ----------
+    theta : torch.nn.Parameter, (E,) float64
+        One parameter per directed edge; zero (uniform weights 0.5) at start.
+
+    laplacian : {"auto", "directed", "symmetric"}
+        ``"directed"``: one weight per directed edge, the Laplacian need not be symmetric
+        (paper, Sec. 3.3).  ``"symmetric"``: the weights of an edge's two directions are
+        averaged.  ``"auto"`` (default) is directed, except for the groups whose boundary
+        conditions are kept by a translation (o, o/hexagon, xx, **, *x): there a directed
+        Laplacian has no harmonic solution with the group's fixed lattice (the random
+        walk drifts), the pinned gauge vertex absorbs the defect, and the tile can fold;
+        with symmetric weights the pinned equation holds by itself and the tile is always
+        valid (Gortler, Gotsman & Thurston 2006).
+
+    Calling ``emb(theta=None)`` returns (n,2) float64 positions in the group's canonical
+    frame (or (B,n,2) for ``theta`` of shape (B,E)), on ``theta``'s device.  The solve
+    runs on the CPU in float64; CUDA tensors are moved there and back.
+    """
+
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto"):
+        super().__init__()
+        group = get_group(group)
+        if laplacian not in ("auto", "directed", "symmetric"):
+            raise ValueError("laplacian must be 'auto', 'directed' or 'symmetric', "
+                             f"got {laplacian!r}")
+        if mesh.group != group.name:
+            raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
+                             f"{group.name!r}")
+        self.mesh, self.group = mesh, group
+        self.system = TutteSystem(mesh, group)
+        if laplacian == "auto":
+            laplacian = "symmetric" if len(self.system.roles.gauge) else "directed"
+        self.laplacian = laplacian
+        self.theta = torch.nn.Parameter(torch.zeros(mesh.n_edges, dtype=torch.float64))
+
+    @property
+    def n_edges(self) -> int:
+        return self.mesh.n_edges
+
+    def weights(self, theta: torch.Tensor | None = None) -> torch.Tensor:
+        """Weights (E,) or (B,E) actually used in the Laplacian for ``theta``."""
+        w = weights_from_theta(self.theta if theta is None else theta)
+        if self.laplacian == "symmetric":
+            w = 0.5 * (w + w[..., torch.from_numpy(self.system.reverse).to(w.device)])
+        return w
+
+    def forward(self, theta: torch.Tensor | None = None) -> torch.Tensor:
+        theta = self.theta if theta is None else theta
+        E = self.n_edges
+        if not isinstance(theta, torch.Tensor):
+            raise ValueError(f"theta must be a torch.Tensor of shape ({E},) or (B, {E}), "
+                             f"got {type(theta).__name__}")
+        if theta.dim() not in (1, 2) or theta.shape[-1] != E:
+            raise ValueError(f"theta must have shape ({E},) or (B, {E}), "
+                             f"got {tuple(theta.shape)}")
+        if not torch.isfinite(theta).all():
+            raise ValueError("theta must be finite, got NaN or inf entries")
+        device = theta.device
+        w = self.weights(theta.to(device="cpu", dtype=torch.float64))
+        return solve_tutte(self.system, w).to(device)

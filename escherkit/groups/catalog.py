@@ -1,0 +1,153 @@
+"""The 17 wallpaper groups (plus variants) as data.  See ``shared/design/GROUPS.md``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .isometry import glide, rotation, translation
+from .spec import GroupSpec, SidePairing
+
+S3 = np.sqrt(3.0)
+# Square [-1,1]^2, counter-clockwise from the bottom-left corner.
+BL, BR, TR, TL = (-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)
+SQUARE = [BL, BR, TR, TL]  # sides: 0 bottom, 1 right, 2 top, 3 left
+
+
+def _hexagon():
+    return [(np.cos(np.pi * k / 3), np.sin(np.pi * k / 3)) for k in range(6)]
+
+
+def _build() -> list[GroupSpec]:
+    P = SidePairing
+    hexa = np.array(_hexagon())
+    groups = [
+        GroupSpec(
+            "o", "p1", SQUARE,
+            pairings=(P(3, 1, translation((2, 0))), P(0, 2, translation((0, 2)))),
+            copies_per_cell=1,
+            description="two independent translations only (a torus)",
+        ),
+        GroupSpec(
+            "o/hexagon", "p1", hexa,
+            pairings=tuple(P(k, k + 3, translation(-(hexa[k] + hexa[(k + 1) % 6])))
+                           for k in range(3)),
+            copies_per_cell=1,
+            description="translations only, hexagonal basic tile (three pairs of sides)",
+        ),
+        GroupSpec(
+            "2222", "p2", [BL, (0, -1), BR, TR, (0, 1), TL],
+            pairings=(P(5, 2, translation((2, 0))), P(3, 4, rotation(180, (0, 1))),
+                      P(0, 1, rotation(180, (0, -1)))),
+            cones=((0, 2), (1, 2), (4, 2), (5, 2)),
+            copies_per_cell=2,
+            description="four kinds of half-turn centres",
+        ),
+        GroupSpec(
+            "442", "p4", SQUARE,
+            pairings=(P(3, 2, rotation(90, TL)), P(1, 0, rotation(90, BR))),
+            cones=((3, 4), (1, 4), (0, 2)),
+            copies_per_cell=4,
+            description="quarter-turn centres of two kinds and half-turn centres",
+        ),
+        GroupSpec(
+            "333", "p3", [(0, -1), (S3, 0), (0, 1), (-S3, 0)],
+            pairings=(P(2, 1, rotation(120, (0, 1))), P(0, 3, rotation(120, (0, -1)))),
+            cones=((0, 3), (2, 3), (1, 3)),
+            copies_per_cell=3,
+            description="three kinds of third-turn centres (rhombus tile)",
+        ),
+        GroupSpec(
+            "333/hexagon", "p3", hexa,
+            pairings=tuple(P(k, (k - 1) % 6, rotation(120, hexa[k])) for k in (0, 2, 4)),
+            cones=((0, 3), (2, 3), (4, 3), (1, 3)),
+            copies_per_cell=3,
+            description="three kinds of third-turn centres (hexagonal tile, three pairs)",
+        ),
+        GroupSpec(
+            "632", "p6", [(-1, 0), (0, 0), (1, 0), (0, S3)],
+            pairings=(P(3, 2, rotation(60, (0, S3))), P(0, 1, rotation(180, (0, 0)))),
+            cones=((3, 6), (0, 3), (1, 2)),
+            copies_per_cell=6,
+            description="sixth-, third- and half-turn centres",
+        ),
+        GroupSpec(
+            "xx", "pg", SQUARE,
+            pairings=(P(3, 1, translation((2, 0))), P(0, 2, glide((0, 0), (0, 1), (0, 2)))),
+            copies_per_cell=2,
+            description="parallel glide reflections, no mirrors (a Klein bottle)",
+        ),
+        GroupSpec(
+            "**", "pm", SQUARE,
+            pairings=(P(0, 2, translation((0, 2))),),
+            mirrors=(1, 3),
+            copies_per_cell=2,
+            description="parallel mirrors",
+        ),
+        GroupSpec(
+            "*x", "cm", SQUARE,
+            pairings=(P(0, 2, glide((0, 0), (0, 1), (0, 2))),),
+            mirrors=(1, 3),
+            copies_per_cell=2,
+            description="parallel mirrors with glides between them",
+        ),
+        GroupSpec(
+            "22x", "pgg", SQUARE,
+            pairings=(P(0, 2, glide((0, 0), (0, 1), (0, 2))),
+                      P(3, 1, glide((0, 0), (1, 0), (2, 0)))),
+            cones=((0, 2), (3, 2)),
+            copies_per_cell=4,
+            description="perpendicular glides and half-turns, no mirrors",
+        ),
+        GroupSpec(
+            "2*22", "cmm", [(0, 0), (2, 0), (1, 1), (0, 2)],
+            pairings=(P(1, 2, rotation(180, (1, 1))),),
+            mirrors=(0, 3),
+            cones=((2, 2),),
+            copies_per_cell=4,
+            description="perpendicular mirrors and half-turns off the mirrors",
+        ),
+        GroupSpec(
+            "4*2", "p4g", SQUARE,
+            pairings=(P(3, 2, rotation(90, TL)),),
+            mirrors=(0, 1),
+            cones=((3, 4),),
+            copies_per_cell=8,
+            description="quarter-turns off the mirrors, mirror corners of angle 90 degrees",
+        ),
+        GroupSpec(
+            "3*3", "p31m", [(-1, 0), (1, 0), (0, 1 / S3)],
+            pairings=(P(2, 1, rotation(120, (0, 1 / S3))),),
+            mirrors=(0,),
+            cones=((2, 3),),
+            copies_per_cell=6,
+            description="third-turns off the mirrors, mirror corners of angle 60 degrees",
+        ),
+        GroupSpec(
+            "22*", "pmg", [BL, BR, (1, 0), TR, TL, (-1, 0)],
+            pairings=(P(1, 2, rotation(180, (1, 0))), P(4, 5, rotation(180, (-1, 0)))),
+            mirrors=(0, 3),
+            cones=((2, 2), (5, 2)),
+            copies_per_cell=4,
+            description="parallel mirrors and half-turns between them",
+        ),
+        GroupSpec(
+            "*2222", "pmm", SQUARE, pairings=(), mirrors=(0, 1, 2, 3),
+            copies_per_cell=4, description="mirrors in a rectangular grid",
+        ),
+        GroupSpec(
+            "*333", "p3m1", [(-1, 0), (1, 0), (0, S3)], pairings=(), mirrors=(0, 1, 2),
+            copies_per_cell=6, description="mirrors in an equilateral triangle grid",
+        ),
+        GroupSpec(
+            "*442", "p4m", [(0, 0), (2, 0), (0, 2)], pairings=(), mirrors=(0, 1, 2),
+            copies_per_cell=8, description="mirrors of a square grid with its diagonals",
+        ),
+        GroupSpec(
+            "*632", "p6m", [(0, 0), (S3, 0), (0, 1)], pairings=(), mirrors=(0, 1, 2),
+            copies_per_cell=12, description="mirrors of the 30-60-90 triangle grid",
+        ),
+    ]
+    return groups
+
+
+GROUPS: dict[str, GroupSpec] = {g.name: g for g in _build()}

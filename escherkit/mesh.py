@@ -1,0 +1,222 @@
+"""Regular triangulations of a group's basic tile, with the boundary cut into sides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .groups import GroupSpec, get_group
+
+MIN_RESOLUTION = 3
+
+
+@dataclass(frozen=True, eq=False)
+class TileMesh:
+    """A disk-topology triangle mesh of a basic tile.
+
+    Attributes
+    ----------
+    vertices : (n, 2) float64 ndarray
+        Rest positions in the group's canonical frame (the basic tile).
+    faces : (m, 3) int64 ndarray
+        Triangles, counter-clockwise (positive signed area at rest).
+    uv : (n, 2) float64 ndarray
+        Texture coordinates: rest positions scaled uniformly into [0, 1]^2 (u right, v up).
+    sides : tuple of (k_s,) int64 ndarrays
+        For each side of the group's polygon, the vertices along it in counter-clockwise
+        order, both end corners included.
+    corners : (c,) int64 ndarray
+        Vertex index of each polygon corner.
+    edges : (E, 2) int64 ndarray
+        Directed edges ``(i, j)``, both directions of every mesh edge, sorted by ``i``.
+    group : str
+        Name of the group the mesh was made for.
+    resolution : int
+        Vertices per side of the basic shape actually used.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    sides: tuple
+    corners: np.ndarray
+    edges: np.ndarray
+    group: str
+    resolution: int
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_edges(self) -> int:
+        """Number of directed edges (the number of Laplacian parameters)."""
+        return len(self.edges)
+
+    @property
+    def boundary_loop(self) -> np.ndarray:
+        """(b,) the boundary vertices, counter-clockwise, starting at corner 0."""
+        return np.concatenate([s[:-1] for s in self.sides])
+
+    @property
+    def interior(self) -> np.ndarray:
+        """(n,) bool: True for vertices off the boundary."""
+        mask = np.ones(self.n_vertices, dtype=bool)
+        mask[self.boundary_loop] = False
+        return mask
+
+
+def _shape_corners(poly: np.ndarray) -> np.ndarray:
+    """Corners of ``poly`` that are not straight angles (side midpoints are dropped)."""
+    keep = []
+    for k in range(len(poly)):
+        a, b, c = poly[k - 1], poly[k], poly[(k + 1) % len(poly)]
+        u, v = b - a, c - b
+        if abs(u[0] * v[1] - u[1] * v[0]) > 1e-9 * np.linalg.norm(u) * np.linalg.norm(v):
+            keep.append(k)
+    return poly[keep]
+
+
+def _triangle_grid(a, b, c, k):
+    """Points and faces of triangle (a,b,c) cut into k^2 similar triangles."""
+    idx = {}
+    pts = []
+    for i in range(k + 1):
+        for j in range(k + 1 - i):
+            idx[i, j] = len(pts)
+            pts.append(a + (b - a) * (i / k) + (c - a) * (j / k))
+    faces = []
+    for i in range(k):
+        for j in range(k - i):
+            faces.append((idx[i, j], idx[i + 1, j], idx[i, j + 1]))
+            if i + j < k - 1:
+                faces.append((idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]))
+    return np.array(pts), np.array(faces)
+
+
+def _parallelogram_grid(p0, p1, p3, k, pattern):
+    """Points and faces of the parallelogram p0, p1, p1+p3-p0, p3, cut into k x k cells.
+
+    pattern "x": diagonals point at the centre (each corner's cell is split through the
+    corner); "short": every diagonal along the shorter diagonal of the parallelogram.
+    """
+    u, v = (p1 - p0) / k, (p3 - p0) / k
+    ii, jj = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+    pts = p0 + ii.reshape(-1, 1) * u + jj.reshape(-1, 1) * v
+
+    def vid(i, j):
+        return i * (k + 1) + j
+
+    slash_short = np.linalg.norm(u + v) <= np.linalg.norm(u - v)
+    faces = []
+    for i in range(k):
+        for j in range(k):
+            if pattern == "x":
+                slash = (i < k / 2) == (j < k / 2)
+            else:
+                slash = slash_short
+            a, b, c, d = vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)
+            faces += [(a, b, c), (a, c, d)] if slash else [(a, b, d), (b, c, d)]
+    return pts, np.array(faces)
+
+
+def _pieces(shape: np.ndarray, k: int):
+    if len(shape) == 3:
+        return [_triangle_grid(*shape, k)]
+    if len(shape) == 4:
+        p0, p1, _, p3 = shape
+        square = abs(np.dot(p1 - p0, p3 - p0)) < 1e-9
+        return [_parallelogram_grid(p0, p1, p3, k, "x" if square else "short")]
+    centre = shape.mean(axis=0)
+    return [_triangle_grid(centre, shape[i], shape[(i + 1) % len(shape)], k)
+            for i in range(len(shape))]
+
+
+def _merge(pieces):
+    pts = np.concatenate([p for p, _ in pieces])
+    offs = np.cumsum([0] + [len(p) for p, _ in pieces])
+    faces = np.concatenate([f + o for (_, f), o in zip(pieces, offs)])
+    keys = np.round(pts * 1e8).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    order = np.sort(first)
+    # unique() sorts lexicographically; number vertices in order of first occurrence
+    new_of_old = np.searchsorted(order, first)[inverse.ravel()]
+    verts = pts[order]
+    return verts, new_of_old[faces]
+
+
+def _orient_ccw(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    F = F.copy()
+    F[area < 0] = F[area < 0][:, [0, 2, 1]]
+    return F
+
+
+def _directed_edges(F: np.ndarray, n: int) -> np.ndarray:
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    e = np.unique(e, axis=0)
+    return e[np.lexsort((e[:, 1], e[:, 0]))]
+
+
+def _side_vertices(V, p0, p1):
+    d = p1 - p0
+    L2 = float(d @ d)
+    s = (V - p0) @ d / L2
+    off = np.abs((V[:, 0] - p0[0]) * d[1] - (V[:, 1] - p0[1]) * d[0]) / np.sqrt(L2)
+    on = np.nonzero((off < 1e-7) & (s > -1e-9) & (s < 1 + 1e-9))[0]
+    return on[np.argsort(s[on])].astype(np.int64)
+
+
+def segments_for(group: GroupSpec | str, resolution: int) -> int:
+    """Number of segments per side of the basic shape that ``make_mesh`` will use."""
+    group = get_group(group)
+    if not isinstance(resolution, (int, np.integer)) or isinstance(resolution, bool):
+        raise ValueError(f"resolution must be an int, got {type(resolution).__name__}")
+    if resolution < MIN_RESOLUTION:
+        raise ValueError(f"resolution for group {group.name} must be at least "
+                         f"{MIN_RESOLUTION} vertices per side, got {resolution}")
+    k = int(resolution) - 1
+    if len(_shape_corners(group.corners)) != len(group.corners) and k % 2:
+        k += 1  # a side whose halves are paired needs a vertex at its midpoint
+    return k
+
+
+def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
+    """A regular triangulation of ``group``'s basic tile.
+
+    Parameters
+    ----------
+    group : GroupSpec or str
+        The wallpaper group (orbifold or IUC name).
+    resolution : int
+        Vertices per side of the basic shape (the paper uses a 40 x 40 grid).  Groups
+        that pair the two halves of a side need an odd count; an even request is rounded
+        up by one.  At least 3.
+
+    Returns
+    -------
+    TileMesh
+        Square tiles use a grid whose cell diagonals point at the centre, rhombi are cut
+        into equilateral triangles, triangles into similar triangles, hexagons into six
+        triangular grids.
+    """
+    group = get_group(group)
+    k = segments_for(group, resolution)
+    V, F = _merge(_pieces(_shape_corners(group.corners), k))
+    F = _orient_ccw(V, F).astype(np.int64)
+    corners = np.array([int(np.argmin(np.linalg.norm(V - c, axis=1))) for c in group.corners])
+    if not np.allclose(V[corners], group.corners, atol=1e-9):
+        raise RuntimeError(f"mesh of {group.name} misses a corner of the basic tile")
+    sides = tuple(_side_vertices(V, *group.side_endpoints(s)) for s in range(group.n_sides))
+    for p in group.pairings:
+        if len(sides[p.a]) != len(sides[p.b]):
+            raise RuntimeError(f"mesh of {group.name}: paired sides {p.a},{p.b} have "
+                               f"{len(sides[p.a])} and {len(sides[p.b])} vertices")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    ext = float(np.max(hi - lo))
+    uv = (V - (lo + hi) / 2) / ext + 0.5
+    return TileMesh(vertices=V, faces=F, uv=uv, sides=sides, corners=corners,
+                    edges=_directed_edges(F, len(V)), group=group.name, resolution=k + 1)

@@ -1,0 +1,27 @@
+import os
+
+import numpy as np
+import pytest
+import torch
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+torch.set_num_threads(2)
+
+import escherkit as ek  # noqa: E402
+
+ALL_GROUPS = ek.group_names()
+
+
+@pytest.fixture(params=ALL_GROUPS)
+def group_name(request):
+    return request.param
+
+
+def random_theta(n_edges, sigma, seed):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n_edges, generator=g, dtype=torch.float64) * sigma
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)

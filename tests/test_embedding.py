@@ -1,0 +1,181 @@
+"""The paper's Theorem 1, checked numerically, and the solver's gradients."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+from conftest import random_theta
+
+import escherkit as ek
+from escherkit.groups import isometry as iso
+from escherkit.inverse import reproducing_theta, reproducing_weights
+
+TRIALS = 50
+
+
+@pytest.mark.parametrize("res", [6, 13])
+def test_any_positive_weights_give_a_valid_tile(group_name, res):
+    """Validity: 50 random theta, std up to 6 (weights at both ends of [0.05, 0.95])."""
+    mesh = ek.make_mesh(group_name, res)
+    emb = ek.OrbifoldTutte(mesh, group_name)
+    sigmas = np.linspace(0.5, 6.0, TRIALS)
+    theta = torch.stack([random_theta(mesh.n_edges, s, seed=i) for i, s in enumerate(sigmas)])
+    w = emb.weights(theta)
+    assert w.min() < 0.06 and w.max() > 0.94
+    with torch.no_grad():
+        Vs = emb(theta)
+    for V in Vs:
+        r = ek.check_tile(mesh, group_name, V)
+        assert r.flipped == 0
+        assert r.boundary_residual < 1e-9
+        assert r.overlap < 1e-9 and r.gap < 1e-9
+        assert r.simple and r.ok
+
+
+def test_every_valid_tile_is_reached(group_name):
+    """Completeness: mean-value weights of a valid tile reproduce it exactly."""
+    mesh = ek.make_mesh(group_name, 9)
+    emb = ek.OrbifoldTutte(mesh, group_name)
+    with torch.no_grad():
+        target = emb(random_theta(mesh.n_edges, 3.0, seed=7)).numpy()
+    directed = ek.OrbifoldTutte(mesh, group_name, laplacian="directed")
+    w, _ = reproducing_weights(directed.system, target)
+    assert w.min() > 0
+    np.testing.assert_allclose(directed.system.solve(w), target, atol=1e-9)
+    assert directed.system.harmonic_residual(target, w) < 1e-9
+    # and through the public parameterisation, for a tile within the weight bounds
+    with torch.no_grad():
+        mild = emb(random_theta(mesh.n_edges, 0.3, seed=8)).numpy()
+    theta = torch.from_numpy(reproducing_theta(directed.system, mild))
+    np.testing.assert_allclose(directed(theta).detach().numpy(), mild, atol=1e-9)
+
+
+def test_negative_weights_fold_and_are_caught():
+    """Negative control: the same system with some negative weights folds."""
+    mesh = ek.make_mesh("442", 8)
+    system = ek.TutteSystem(mesh, "442")
+    w = np.full(mesh.n_edges, 0.5)
+    w[np.random.default_rng(0).random(mesh.n_edges) < 0.3] *= -1
+    V = system.solve(w)
+    assert system.boundary_residual(V) < 1e-9  # the boundary conditions still hold
+    r = ek.check_tile(mesh, "442", V)
+    assert r.flipped > 0 and not r.ok
+
+
+def test_shifted_copy_shows_overlap_and_gap():
+    mesh = ek.make_mesh("632", 9)
+    emb = ek.OrbifoldTutte(mesh, "632")
+    V = emb(random_theta(mesh.n_edges, 2.0, seed=3)).detach().numpy()
+    maps = ek.tile_copies("632", V, rings=2)
+    assert ek.check_tile(mesh, "632", V, maps=maps).ok
+    k = int(np.argmin(np.linalg.norm(maps[:, :, 2] - maps[0, :, 2], axis=1)[1:])) + 1
+    bad = maps.copy()
+    bad[k, 0, 2] += 1e-3
+    r = ek.check_tile(mesh, "632", V, maps=bad)
+    assert r.overlap > 1e-6 and r.gap > 1e-6 and not r.ok
+
+
+def test_gradient_matches_finite_differences():
+    mesh = ek.make_mesh("333", 4)
+    emb = ek.OrbifoldTutte(mesh, "333")
+    theta = random_theta(mesh.n_edges, 1.0, seed=1).requires_grad_()
+    assert torch.autograd.gradcheck(lambda t: emb(t), (theta,), eps=1e-6, atol=1e-7)
+
+
+def test_gradient_through_symmetric_laplacian():
+    mesh = ek.make_mesh("o", 4)
+    emb = ek.OrbifoldTutte(mesh, "o")
+    assert emb.laplacian == "symmetric"
+    theta = random_theta(mesh.n_edges, 1.0, seed=2).requires_grad_()
+    assert torch.autograd.gradcheck(lambda t: emb(t), (theta,), eps=1e-6, atol=1e-7)
+
+
+def _dense_system(emb, w):
+    s = emb.system
+    return s.matrix(w).toarray(), s.rhs
+
+
+@pytest.mark.parametrize("name", ["o", "632", "*x", "4*2", "333/hexagon"])
+def test_sparse_solve_equals_dense_solve(name):
+    mesh = ek.make_mesh(name, 7)
+    emb = ek.OrbifoldTutte(mesh, name)
+    theta = random_theta(mesh.n_edges, 2.0, seed=4)
+    w = emb.weights(theta).detach().numpy()
+    A, b = _dense_system(emb, w)
+    dense = np.linalg.solve(A, b).reshape(-1, 2)
+    np.testing.assert_allclose(emb(theta).detach().numpy(), dense, atol=1e-10)
+    assert sp.issparse(emb.system.matrix(w))
+
+
+def test_batched_theta_equals_one_by_one():
+    mesh = ek.make_mesh("2222", 6)
+    emb = ek.OrbifoldTutte(mesh, "2222")
+    theta = torch.stack([random_theta(mesh.n_edges, 1.0, seed=s) for s in range(3)])
+    out = emb(theta)
+    assert out.shape == (3, mesh.n_vertices, 2) and out.dtype == torch.float64
+    for b in range(3):
+        torch.testing.assert_close(out[b], emb(theta[b]))
+
+
+def test_bad_theta_raises():
+    mesh = ek.make_mesh("442", 5)
+    emb = ek.OrbifoldTutte(mesh, "442")
+    E = mesh.n_edges
+    with pytest.raises(ValueError, match=rf"\({E},\).*got \(3,\)"):
+        emb(torch.zeros(3, dtype=torch.float64))
+    bad = torch.zeros(E, dtype=torch.float64)
+    bad[0] = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        emb(bad)
+    bad[0] = float("inf")
+    with pytest.raises(ValueError, match="finite"):
+        emb(bad)
+    with pytest.raises(ValueError, match="made for group"):
+        ek.OrbifoldTutte(mesh, "632")
+    with pytest.raises(ValueError, match="laplacian"):
+        ek.OrbifoldTutte(mesh, "442", laplacian="cotan")
+
+
+def test_mirror_only_groups_keep_their_polygon(group_name):
+    """Rigid groups keep the boundary; in every group boundary vertices stay on their
+    side between its fixed ends (the failure mode of an earlier implementation)."""
+    g = ek.get_group(group_name)
+    mesh = ek.make_mesh(g, 9)
+    emb = ek.OrbifoldTutte(mesh, g)
+    V = emb(random_theta(mesh.n_edges, 5.0, seed=5)).detach().numpy()
+    for s in g.mirrors:
+        p0, p1 = g.side_endpoints(s)
+        d = (p1 - p0) / np.linalg.norm(p1 - p0)
+        ids = mesh.sides[s]
+        off = (V[ids] - p0) @ np.array([-d[1], d[0]])
+        along = (V[ids] - p0) @ d
+        assert np.abs(off).max() < 1e-9  # on the mirror line
+        assert np.all(np.diff(along) > 0)  # strictly between the side's two end vertices
+        fixed_ends = [c for c in (s, (s + 1) % g.n_sides)
+                      if np.allclose(V[mesh.corners[c]], g.corners[c], atol=1e-12)]
+        if len(fixed_ends) == 2:
+            assert along.min() > -1e-9 and along.max() < np.linalg.norm(p1 - p0) + 1e-9
+    for p in g.pairings:
+        a = mesh.sides[p.a]
+        b = mesh.sides[p.b] if p.reverses_orientation else mesh.sides[p.b][::-1]
+        np.testing.assert_allclose(iso.apply(p.g, V[a]), V[b], atol=1e-9)
+
+
+def test_rigid_groups_have_fixed_outline():
+    for name in ["*2222", "*333", "*442", "*632"]:
+        g = ek.get_group(name)
+        mesh = ek.make_mesh(g, 7)
+        V = ek.OrbifoldTutte(mesh, g)(random_theta(mesh.n_edges, 4.0, seed=0)).detach()
+        from shapely.geometry import Polygon
+        poly = Polygon(V.numpy()[mesh.boundary_loop])
+        assert poly.symmetric_difference(Polygon(g.corners)).area < 1e-9
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_theta_comes_back_on_cuda():
+    mesh = ek.make_mesh("632", 6)
+    emb = ek.OrbifoldTutte(mesh, "632").cuda()
+    V = emb()
+    assert V.is_cuda
+    V.sum().backward()
+    assert emb.theta.grad.is_cuda
