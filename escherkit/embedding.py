@@ -278,7 +278,6 @@ class TutteSystem:
                 else:
                     for m, g in zip(klass.members, klass.isometries):
                         harmonic([row], [m], g[:, :2] @ u)
-        self.rhs = rhs
         key = src * n + dst
         self.reverse = np.searchsorted(key, dst * n + src).astype(np.int64)
         self.constraint_rows = np.unique(np.concatenate(cr)) if cr else np.zeros(0, np.int64)
@@ -301,6 +300,23 @@ class TutteSystem:
         wr, wc, we, wv = map(np.concatenate, (wr, wc, we, wv))
         cr, cc, cv = np.concatenate(cr), np.concatenate(cc), np.concatenate(cv)
 
+        # order each vertex's two equations so that its 2x2 diagonal block has a non-zero
+        # diagonal (mirror and gauge rows may not); the factorisation then needs no
+        # pivoting across vertices and can keep a symmetric fill-reducing ordering
+        rows = np.concatenate([cr, wr])
+        cols = np.concatenate([cc, wc])
+        vals = np.concatenate([cv, 0.5 * wv])
+        same = (rows // 2) == (cols // 2)
+        blk = np.zeros((n, 2, 2))
+        np.add.at(blk, (rows[same] // 2, rows[same] % 2, cols[same] % 2), vals[same])
+        swap = np.abs(blk[:, 0, 0] * blk[:, 1, 1]) < np.abs(blk[:, 0, 1] * blk[:, 1, 0])
+        new_row = np.arange(2 * n)
+        new_row[0::2][swap] += 1
+        new_row[1::2][swap] -= 1
+        cr, wr = new_row[cr], new_row[wr]
+        self.rhs = rhs = rhs[np.argsort(new_row)]
+        self.constraint_rows = np.sort(new_row[self.constraint_rows])
+
         # fixed sparsity pattern, in CSC order (column-major)
         rows = np.concatenate([cr, wr])
         cols = np.concatenate([cc, wc])
@@ -322,8 +338,9 @@ class TutteSystem:
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(2 * self.n, 2 * self.n))
 
     def factorize(self, w: np.ndarray):
-        """Sparse LU factors of ``A(w)``."""
-        return spla.splu(self.matrix(w), permc_spec="COLAMD")
+        """Sparse LU factors of ``A(w)`` (SuperLU, minimum degree on A + A^T)."""
+        return spla.splu(self.matrix(w), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                         options={"SymmetricMode": True})
 
     def solve(self, w: np.ndarray) -> np.ndarray:
         """Vertex positions (n, 2) for weights ``w`` (E,) of any sign (no validity check)."""
