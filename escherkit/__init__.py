@@ -12,11 +12,14 @@ from .checks import TileReport, check_tile, signed_areas, tile_copies, tiling_ov
 from .embedding import OrbifoldTutte, TutteSystem, theta_from_weights, weights_from_theta
 from .groups import GroupSpec, get_group, group_names
 from .mesh import TileMesh, make_mesh
+from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
+from .tiling import plot_tile, plot_tiling, tiling_image
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "GroupSpec", "OrbifoldTutte", "TileMesh", "TileReport", "TutteSystem", "check_tile",
-    "get_group", "group_names", "make_mesh", "signed_areas", "theta_from_weights",
-    "tile_copies", "tiling_overlap_gap", "weights_from_theta",
+    "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
+    "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "get_group", "group_names",
+    "make_mesh", "optimize", "plot_tile", "plot_tiling", "signed_areas", "theta_from_weights",
+    "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",
 ]

@@ -15,6 +15,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .atomic import atomic_write_text
+
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS = ROOT / "notebooks"
 REPORTS = ROOT / "reports"
@@ -31,19 +33,6 @@ def load_profile(name: str) -> dict:
         known = sorted(p.stem for p in (NOTEBOOKS / "params").glob("*.json"))
         raise ValueError(f"unknown report profile {name!r}; expected one of {known}")
     return json.loads(path.read_text())
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def run_notebook(source: Path, parameters: dict, out_dir: Path, html: bool = True,
@@ -68,7 +57,7 @@ def run_notebook(source: Path, parameters: dict, out_dir: Path, html: bool = Tru
         import nbformat
 
         body, _ = nbconvert.HTMLExporter().from_notebook_node(nbformat.read(target, 4))
-        _atomic_write_text(target.with_suffix(".html"), body)
+        atomic_write_text(target.with_suffix(".html"), body)
     return target
 
 

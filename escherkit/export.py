@@ -1,0 +1,430 @@
+"""Exports for print and fabrication: PNG, SVG of the tiling, textured OBJ, STL solids.
+
+Every writer is atomic: it writes a temporary file in the target's folder and moves it
+onto the target with :func:`os.replace`, so a reader never sees a half-written file and
+an error leaves no file behind (an existing target is kept unchanged).
+
+Units: OBJ keeps the tile's own units (the canonical frame, z = 0).  STL and SVG are in
+millimetres: the tile is scaled uniformly so that the longer side of its bounding box is
+``size_mm`` (STL), or the drawing is ``width_mm`` wide (SVG).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .atomic import atomic_open, atomic_path
+from .checks import signed_areas, tile_copies
+from .groups import GroupSpec, get_group
+from .mesh import TileMesh
+from .tiling import (
+    INK,
+    PALETTE,
+    TileImage,
+    copy_colours,
+    orientation_classes,
+    shown_maps,
+    texture_tensor,
+    vertices_array,
+)
+
+
+# ------------------------------------------------------------------------------- PNG
+def _as_uint8(image) -> np.ndarray:
+    """An image as (H, W), (H, W, 3) or (H, W, 4) uint8; floats are taken in [0, 1]."""
+    if isinstance(image, torch.Tensor):
+        image = image.detach().cpu().numpy()
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[0] in (1, 3, 4) and image.shape[2] not in (1, 3, 4):
+        image = np.moveaxis(image, 0, -1)  # (C, H, W) -> (H, W, C)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise ValueError(f"image: expected shape (H, W), (H, W, 3), (H, W, 4) or (C, H, W), "
+                         f"got {image.shape}")
+    if image.dtype == np.uint8:
+        return image
+    if not np.issubdtype(image.dtype, np.floating):
+        raise ValueError(f"image: expected uint8 or floats in [0, 1], got dtype {image.dtype}")
+    if not np.all(np.isfinite(image)):
+        raise ValueError("image: expected finite values, got NaN or inf")
+    return np.round(np.clip(image, 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def png_bytes(image) -> bytes:
+    """PNG file contents of ``image`` (see :func:`save_png`)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(_as_uint8(image)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def save_png(path, image) -> Path:
+    """Write ``image`` as a PNG.
+
+    Parameters
+    ----------
+    path : str or Path
+    image : array or tensor, (H, W), (H, W, 3), (H, W, 4) or (C, H, W)
+        uint8, or floats in [0, 1] (clipped, rounded to 8 bits).  Row 0 is the top.
+
+    Returns
+    -------
+    Path
+    """
+    data = png_bytes(image)
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------- SVG
+def _fmt(x: float) -> str:
+    s = f"{x:.3f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _path_d(P: np.ndarray) -> str:
+    pts = " ".join(f"{_fmt(x)},{_fmt(y)}" for x, y in P)
+    return f"M {pts} Z"
+
+
+def _tile_picture(tile_png, V: np.ndarray, tile_extent):
+    """(png bytes, (w, h) pixels, (xmin, xmax, ymin, ymax) in the tile frame)."""
+    if isinstance(tile_png, TileImage):
+        h, w = tile_png.shape
+        x0, y1 = tile_png.origin
+        ext = (x0, x0 + w / tile_png.pixels_per_unit, y1 - h / tile_png.pixels_per_unit, y1)
+        return png_bytes(tile_png.rgba()), (w, h), ext if tile_extent is None else tile_extent
+    if isinstance(tile_png, (str, os.PathLike)):
+        from PIL import Image
+
+        data = Path(tile_png).read_bytes()
+        with Image.open(io.BytesIO(data)) as im:
+            size = im.size
+    else:
+        arr = _as_uint8(tile_png)
+        data, size = png_bytes(arr), (arr.shape[1], arr.shape[0])
+    if tile_extent is None:
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        tile_extent = (lo[0], hi[0], lo[1], hi[1])
+    return data, size, tuple(float(e) for e in tile_extent)
+
+
+def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=None,
+                    phi: float = 0.0, rings: int = 2, colouring: str = "orientation",
+                    palette=PALETTE, seed: int = 0, width_mm: float = 200.0,
+                    stroke_mm: float = 0.3, tile_extent=None, margin_mm: float = 2.0) -> Path:
+    """Write the tiling as vector outlines, one ``<path>`` per copy (for cutters, prints).
+
+    With ``tile_png`` the tile's picture is embedded once (base64 PNG, alpha kept) and
+    shown in every copy through the copy's affine map (``transform="matrix(a b c d e f)"``
+    from picture pixels to the page), clipped by that copy's outline (one ``<clipPath>``
+    per copy).  Tints then multiply the picture (``mix-blend-mode: multiply``).
+
+    Parameters
+    ----------
+    path : str or Path
+    mesh : TileMesh
+    V : (n, 2) array or tensor
+        The tile in the group's canonical frame.
+    group : GroupSpec or str
+    tile_png : None, str or Path, (h, w, 3 or 4) array, or TileImage
+        The tile's picture.  Its edges span ``tile_extent`` ``(xmin, xmax, ymin, ymax)``
+        in the tile frame (row 0 at ``ymax``); by default the bounding box of ``V``
+        (a :class:`~escherkit.tiling.TileImage` knows its own extent).
+    phi : float
+        Global rotation in radians.
+    rings : int
+        Rings of lattice cells of copies (:func:`escherkit.tile_copies`).
+    colouring : {"orientation", "random", "none"}
+        Fill tints (:func:`escherkit.tiling.copy_colours`); "none": no fill.
+    width_mm, stroke_mm, margin_mm : float
+        Page width, outline width and empty border, in millimetres.
+
+    Returns
+    -------
+    Path
+    """
+    group = get_group(group)
+    V = vertices_array(mesh, V)
+    if not (width_mm > 0 and stroke_mm >= 0 and margin_mm >= 0):
+        raise ValueError(f"width_mm > 0, stroke_mm >= 0, margin_mm >= 0 expected, got "
+                         f"{width_mm}, {stroke_mm}, {margin_mm}")
+    maps = shown_maps(tile_copies(group, V, rings), phi)
+    tints = copy_colours(maps, colouring, palette, seed)
+    labels = orientation_classes(maps)
+    P = V[mesh.boundary_loop]
+    polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
+    lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
+    k = (width_mm - 2 * margin_mm) / float(hi[0] - lo[0])
+    height_mm = k * float(hi[1] - lo[1]) + 2 * margin_mm
+    # shown frame (y up) -> page (mm, y down)
+    page = np.array([[k, 0, margin_mm - k * lo[0]], [0, -k, margin_mm + k * hi[1]], [0, 0, 1]])
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink" '
+        f'width="{_fmt(width_mm)}mm" height="{_fmt(height_mm)}mm" '
+        f'viewBox="0 0 {_fmt(width_mm)} {_fmt(height_mm)}">',
+        f"<title>escherkit tiling, group {group.name} ({group.iuc}), {len(maps)} copies</title>",
+    ]
+    with_picture = tile_png is not None
+    if with_picture:
+        data, (iw, ih), (ex0, ex1, ey0, ey1) = _tile_picture(tile_png, V, tile_extent)
+        href = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+        # picture pixels (u right, w down) -> tile frame
+        pic = np.array([[(ex1 - ex0) / iw, 0, ex0], [0, -(ey1 - ey0) / ih, ey1], [0, 0, 1]])
+        out.append("<defs>")
+        out.append(f'<image id="tile-picture" width="{iw}" height="{ih}" '
+                   f'preserveAspectRatio="none" href="{href}" xlink:href="{href}"/>')
+        for i in range(len(maps)):
+            out.append(f'<clipPath id="clip-{i}" clipPathUnits="userSpaceOnUse">'
+                       f'<use href="#outline-{i}" xlink:href="#outline-{i}"/></clipPath>')
+        out.append("</defs>")
+        out.append('<g id="pictures">')
+        for i, g in enumerate(maps):
+            M = page @ np.r_[g, [[0, 0, 1]]] @ pic
+            mat = " ".join(f"{x + 0.0:.9g}" for x in
+                           (M[0, 0], M[1, 0], M[0, 1], M[1, 1], M[0, 2], M[1, 2]))
+            out.append(f'<g clip-path="url(#clip-{i})"><use href="#tile-picture" '
+                       f'xlink:href="#tile-picture" transform="matrix({mat})"/></g>')
+        out.append("</g>")
+    out.append(f'<g id="outlines" stroke="{INK}" stroke-width="{_fmt(stroke_mm)}" '
+               'stroke-linejoin="round">')
+    from matplotlib.colors import to_hex
+
+    for i, Q in enumerate(polys):
+        Qp = Q @ page[:2, :2].T + page[:2, 2]
+        if colouring == "none":
+            fill = 'fill="none"'
+        elif with_picture:
+            fill = f'fill="{to_hex(tints[i])}" style="mix-blend-mode:multiply"'
+        else:
+            fill = f'fill="{to_hex(tints[i])}"'
+        out.append(f'<path id="outline-{i}" class="copy orientation-{labels[i]}" {fill} '
+                   f'd="{_path_d(Qp)}"/>')
+    out.append("</g>")
+    out.append("</svg>")
+    with atomic_open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------- OBJ
+def save_obj(path, mesh: TileMesh, V, texture=None) -> Path:
+    """Write the tile as a textured OBJ (z = 0), with an .mtl and PNG beside it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.obj`` file; ``<stem>.mtl`` and ``<stem>.png`` go into the same folder
+        when ``texture`` is given.
+    mesh : TileMesh
+        Faces (counter-clockwise, normal +z) and uv (``vt``, v up as OBJ expects).
+    V : (n, 2) array or tensor
+    texture : (C, Ht, Wt) array or tensor in [0, 1], C = 1 or 3, optional
+
+    Returns
+    -------
+    Path
+    """
+    V = vertices_array(mesh, V)
+    path = Path(path)
+    lines = ["# escherkit tile", f"# {mesh.n_vertices} vertices, {len(mesh.faces)} faces"]
+    if texture is not None:
+        tex = texture_tensor(texture)
+        save_png(path.with_suffix(".png"), tex.permute(1, 2, 0).numpy())
+        with atomic_open(path.with_suffix(".mtl"), "w") as f:
+            f.write("newmtl tile\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\n"
+                    f"map_Kd {path.stem}.png\n")
+        lines += [f"mtllib {path.stem}.mtl", "usemtl tile"]
+    lines += [f"v {x:.17g} {y:.17g} 0" for x, y in V]
+    lines += [f"vt {u:.9g} {v:.9g}" for u, v in mesh.uv]
+    lines.append("vn 0 0 1")
+    lines += [f"f {a}/{a}/1 {b}/{b}/1 {c}/{c}/1" for a, b, c in mesh.faces + 1]
+    with atomic_open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
+
+
+# ------------------------------------------------------------------------------- STL
+def _extrude(points: np.ndarray, faces: np.ndarray, ring: np.ndarray, thickness: float):
+    """A closed triangle surface: ``faces`` (CCW) at z = thickness and reversed at z = 0,
+    joined by walls along the counter-clockwise boundary ``ring`` (indices into points).
+
+    Returns (vertices (2n, 3), triangles (t, 3)), outward normals.
+    """
+    n = len(points)
+    verts = np.r_[np.c_[points, np.zeros(n)], np.c_[points, np.full(n, thickness)]]
+    top = faces + n
+    bottom = faces[:, ::-1]
+    a, b = ring, np.roll(ring, -1)
+    walls = np.r_[np.c_[a, b, b + n], np.c_[a, b + n, a + n]]
+    return verts, np.r_[top, bottom, walls].astype(np.int64)
+
+
+def _triangulate(poly):
+    """(points (p, 2), faces (t, 3) CCW, ring (p,)) of a shapely polygon without holes."""
+    import shapely
+    from shapely.geometry.polygon import orient
+
+    poly = orient(poly, 1.0)
+    ring = np.asarray(poly.exterior.coords)[:-1]
+    index = {tuple(p): i for i, p in enumerate(ring)}
+    tris = shapely.constrained_delaunay_triangles(poly)
+    faces = []
+    for t in tris.geoms:
+        c = np.asarray(t.exterior.coords)[:3]
+        try:
+            f = [index[tuple(p)] for p in c]
+        except KeyError as e:  # a point that is not a polygon vertex
+            raise RuntimeError("triangulation of the inset outline added a vertex") from e
+        A = (c[1, 0] - c[0, 0]) * (c[2, 1] - c[0, 1]) - (c[1, 1] - c[0, 1]) * (c[2, 0] - c[0, 0])
+        if A != 0:
+            faces.append(f if A > 0 else f[::-1])
+    return ring, np.array(faces, dtype=np.int64), np.arange(len(ring))
+
+
+def mm_frame(V, size_mm: float = 50.0) -> tuple[float, np.ndarray]:
+    """``(scale, origin)``: a tile point ``v`` is at ``scale * (v - origin)`` mm, so the
+    tile's bounding box starts at 0 and its longer side is ``size_mm``."""
+    V = np.asarray(V.detach().cpu() if hasattr(V, "detach") else V, dtype=np.float64)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    return float(size_mm) / float(np.max(hi - lo)), lo
+
+
+def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50.0,
+               clearance_mm: float = 0.0):
+    """The tile extruded to a closed solid, in millimetres (see :func:`save_stl`).
+
+    Returns
+    -------
+    pyvista.PolyData
+        Triangles with outward normals; ``field_data["scale"]`` and
+        ``field_data["origin"]`` give the mm frame (:func:`mm_frame`).
+    """
+    import pyvista as pv
+    from shapely.geometry import MultiPolygon, Polygon
+
+    V = vertices_array(mesh, V)
+    for name, val, lowest in (("thickness_mm", thickness_mm, "positive"),
+                              ("size_mm", size_mm, "positive"),
+                              ("clearance_mm", clearance_mm, "non-negative")):
+        ok = val > 0 if lowest == "positive" else val >= 0
+        if not (ok and math.isfinite(val)):
+            raise ValueError(f"{name}: expected a {lowest} finite number, got {val}")
+    if np.any(signed_areas(V, mesh.faces) <= 0):
+        raise ValueError("V: expected a valid tile (all triangles counter-clockwise), got "
+                         f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded triangles")
+    scale, origin = mm_frame(V, size_mm)
+    X = scale * (V - origin)
+    if clearance_mm == 0:
+        parts = [_extrude(X, mesh.faces, mesh.boundary_loop, thickness_mm)]
+    else:
+        inset = Polygon(X[mesh.boundary_loop]).buffer(-clearance_mm, join_style="mitre",
+                                                     mitre_limit=4.0)
+        polys = list(inset.geoms) if isinstance(inset, MultiPolygon) else [inset]
+        polys = [p for p in polys if not p.is_empty and p.area > 0]
+        if not polys:
+            raise ValueError(f"clearance_mm: expected an inset that leaves material, got "
+                             f"{clearance_mm} mm for a tile {size_mm} mm wide")
+        parts = [_extrude(*_triangulate(p), thickness_mm) for p in polys]
+    verts, tris, offset = [], [], 0
+    for v, t in parts:
+        verts.append(v)
+        tris.append(t + offset)
+        offset += len(v)
+    T = np.concatenate(tris)
+    cells = np.c_[np.full(len(T), 3), T].ravel()
+    solid = pv.PolyData(np.concatenate(verts), cells)
+    solid.field_data["scale"] = np.array([scale])
+    solid.field_data["origin"] = origin
+    return solid
+
+
+def save_stl(path, mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50.0,
+             clearance_mm: float = 0.0):
+    """Write the tile as a printable solid (binary STL, millimetres).
+
+    The outline is extruded ``thickness_mm`` high: the mesh's own triangles make the top
+    and bottom, quads along the boundary loop the walls.  With ``clearance_mm > 0`` the
+    outline is first offset inward by that much (shapely ``buffer(-c)``, mitred corners)
+    and the inset polygon triangulated (constrained Delaunay), so printed pieces fit
+    together with a gap of ``2 * clearance_mm`` (paper, Fig. Fabrication).
+
+    Parameters
+    ----------
+    path : str or Path
+    mesh : TileMesh
+    V : (n, 2) array or tensor
+        A valid tile (no folded triangles).
+    thickness_mm : float
+    size_mm : float
+        Longer side of the tile's bounding box (before the inset).
+    clearance_mm : float
+
+    Returns
+    -------
+    pyvista.PolyData
+        The solid written (:func:`tile_solid`).
+    """
+    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm)
+    with atomic_path(path) as tmp:
+        solid.save(str(tmp), binary=True)
+    return solid
+
+
+def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
+                  thickness_mm: float = 3.0, size_mm: float = 50.0,
+                  clearance_mm: float = 0.0, phi: float = 0.0) -> list:
+    """The first ``n_pieces`` copies of the printed tile, laid out as in the tiling (mm).
+
+    Copies are taken nearest to the tile first (:func:`escherkit.tile_copies`), each the
+    solid of :func:`tile_solid` moved by its copy's isometry (a reflected copy is the
+    mirrored piece, i.e. the print flipped over).
+
+    Returns
+    -------
+    list of pyvista.PolyData
+        ``field_data["orientation"]`` holds each piece's orientation class
+        (:func:`escherkit.tiling.orientation_classes`), ``field_data["copy"]`` its (2, 3)
+        map as shown, ``R(phi) [A | t]``, in the tile's units.
+    """
+    group = get_group(group)
+    V = vertices_array(mesh, V)
+    if not isinstance(n_pieces, (int, np.integer)) or n_pieces < 1:
+        raise ValueError(f"n_pieces: expected a positive int, got {n_pieces!r}")
+    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm)
+    scale, origin = mm_frame(V, size_mm)
+    c = V.mean(axis=0)
+    rings = 1
+    while True:
+        maps = shown_maps(tile_copies(group, V, rings), phi)
+        if len(maps) >= 4 * n_pieces:
+            break
+        rings += 1
+    dist = np.linalg.norm(maps[:, :, :2] @ c + maps[:, :, 2] - c, axis=1)
+    order = np.argsort(dist, kind="stable")[:n_pieces]
+    labels = orientation_classes(maps)[order]
+    pieces = []
+    for g, label in zip(maps[order], labels):
+        A, t = g[:, :2], g[:, 2]
+        # x_mm = s (v - o)  ->  s (A v + t - o) = A x_mm + s (A o + t - o)
+        shift = scale * (A @ origin + t - origin)
+        T = np.eye(4)
+        T[:2, :2], T[:2, 3] = A, shift
+        piece = solid.transform(T, inplace=False)
+        if np.linalg.det(A) < 0:  # a reflection turns the surface inside out
+            piece = piece.flip_faces()
+        piece.field_data["orientation"] = np.array([label])
+        piece.field_data["copy"] = g
+        pieces.append(piece)
+    return pieces

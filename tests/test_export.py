@@ -1,0 +1,218 @@
+import re
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+import pyvista as pv
+import shapely
+import torch
+from PIL import Image
+from shapely.geometry import Point, Polygon
+
+import escherkit as ek
+from escherkit import export as ex
+from escherkit import tiling as T
+
+SVG = "{http://www.w3.org/2000/svg}"
+
+
+@pytest.fixture(scope="module")
+def tile():
+    g = ek.get_group("442")
+    m = ek.make_mesh(g, 8)
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(m, g)(torch.randn(m.n_edges, generator=gen,
+                                               dtype=torch.float64) * 1.5)
+    return g, m, V
+
+
+def signed_volume(surface):
+    """Divergence theorem: positive when every triangle's normal points outward."""
+    tri = np.asarray(surface.points)[surface.regular_faces]
+    return float(np.sum(np.linalg.det(tri)) / 6.0)
+
+
+def leftovers(folder):
+    return [p.name for p in folder.iterdir() if ".tmp" in p.name]
+
+
+# --------------------------------------------------------------------------- PNG, atomic
+@pytest.mark.parametrize("shape", [(5, 7), (5, 7, 3), (5, 7, 4), (3, 5, 7)])
+def test_png_round_trip(tmp_path, shape):
+    img = np.random.default_rng(0).random(shape).astype(np.float32)
+    ex.save_png(tmp_path / "a.png", img)
+    back = np.asarray(Image.open(tmp_path / "a.png"))
+    want = ex._as_uint8(img)
+    assert back.shape[:2] == (5, 7) and np.array_equal(back, want)
+    assert leftovers(tmp_path) == []
+
+
+def test_png_bad_input_leaves_nothing(tmp_path):
+    with pytest.raises(ValueError, match=r"image: expected shape .*got \(5, 7, 2\)"):
+        ex.save_png(tmp_path / "a.png", np.zeros((5, 7, 2)))
+    with pytest.raises(ValueError, match="expected uint8 or floats"):
+        ex.save_png(tmp_path / "a.png", np.zeros((5, 7), dtype=np.int32))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_write_failure_keeps_the_old_file(tmp_path):
+    target = tmp_path / "out.txt"
+    with ex.atomic_open(target, "w") as f:
+        f.write("old")
+    with pytest.raises(RuntimeError, match="boom"), ex.atomic_open(target, "w") as f:
+        f.write("half of the new")
+        raise RuntimeError("boom")
+    assert target.read_text() == "old" and leftovers(tmp_path) == []
+    with pytest.raises(RuntimeError), ex.atomic_open(tmp_path / "new.txt", "w") as f:
+        f.write("partial")
+        raise RuntimeError("boom")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_atomic_write_needs_an_existing_folder(tmp_path):
+    with pytest.raises(ValueError, match="existing folder"):
+        ex.save_png(tmp_path / "nope" / "a.png", np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------------------------- STL
+def test_stl_is_watertight_with_the_tile_volume(tmp_path, tile):
+    g, m, V = tile
+    solid = ex.save_stl(tmp_path / "t.stl", m, V, thickness_mm=3.0, size_mm=50.0)
+    back = pv.read(tmp_path / "t.stl")
+    scale, origin = ex.mm_frame(V, 50.0)
+    area = ek.signed_areas(scale * (V.numpy() - origin), m.faces).sum()
+    for s in (solid, back):
+        assert s.n_open_edges == 0 and s.is_manifold
+        assert s.volume == pytest.approx(area * 3.0, rel=1e-6)
+    lo, hi = np.array(back.bounds[0::2]), np.array(back.bounds[1::2])
+    assert np.max(hi[:2] - lo[:2]) == pytest.approx(50.0, rel=1e-6)
+    assert hi[2] - lo[2] == pytest.approx(3.0)
+    assert signed_volume(solid) == pytest.approx(area * 3.0, rel=1e-9)  # normals point out
+    assert leftovers(tmp_path) == []
+
+
+def test_stl_clearance_is_the_inset_area(tmp_path, tile):
+    g, m, V = tile
+    c = 0.5
+    back_full = ex.tile_solid(m, V, 2.0, 40.0)
+    ex.save_stl(tmp_path / "c.stl", m, V, thickness_mm=2.0, size_mm=40.0, clearance_mm=c)
+    back = pv.read(tmp_path / "c.stl")
+    scale, origin = ex.mm_frame(V, 40.0)
+    outline = Polygon(scale * (V.numpy()[m.boundary_loop] - origin))
+    inset = outline.buffer(-c, join_style="mitre", mitre_limit=4.0)
+    assert back.n_open_edges == 0 and back.is_manifold
+    assert back.volume == pytest.approx(inset.area * 2.0, rel=1e-6)
+    assert back.volume < back_full.volume
+    # the inset stays at least the clearance away from the outline
+    pts = np.asarray(back.points)[:, :2]
+    assert min(outline.exterior.distance(Point(p)) for p in pts) >= c - 1e-4
+    assert signed_volume(back) > 0
+
+
+def test_stl_bad_input(tmp_path, tile):
+    g, m, V = tile
+    with pytest.raises(ValueError, match="thickness_mm: expected a positive finite number"):
+        ex.save_stl(tmp_path / "t.stl", m, V, thickness_mm=0.0)
+    with pytest.raises(ValueError, match="clearance_mm: expected a non-negative"):
+        ex.save_stl(tmp_path / "t.stl", m, V, clearance_mm=-1.0)
+    with pytest.raises(ValueError, match="clearance_mm: expected an inset"):
+        ex.save_stl(tmp_path / "t.stl", m, V, clearance_mm=100.0)
+    folded = V.clone()
+    folded[:, 0] *= -1  # mirrored: every triangle clockwise
+    with pytest.raises(ValueError, match="expected a valid tile.*got \\d+ folded"):
+        ex.save_stl(tmp_path / "t.stl", m, folded)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_stl_writer_failure_leaves_no_file(tmp_path, tile, monkeypatch):
+    g, m, V = tile
+
+    def half_then_fail(self, filename, *args, **kwargs):
+        with open(filename, "wb") as f:
+            f.write(b"solid half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(pv.PolyData, "save", half_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        ex.save_stl(tmp_path / "t.stl", m, V)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_tiling_pieces_are_closed_copies(tile):
+    g, m, V = tile
+    pieces = ex.tiling_pieces(m, V, g, n_pieces=5, thickness_mm=2.0, size_mm=30.0)
+    assert len(pieces) == 5
+    vols = [p.volume for p in pieces]
+    assert all(p.n_open_edges == 0 for p in pieces) and np.allclose(vols, vols[0], rtol=1e-9)
+    # laid out as a tiling: the footprints (bottom outlines) meet without overlapping
+    n = m.n_vertices
+    feet = [Polygon(np.asarray(p.points)[:n, :2][m.boundary_loop]) for p in pieces]
+    union = shapely.union_all(feet)
+    assert union.area == pytest.approx(sum(f.area for f in feet), rel=1e-9)
+    assert union.geom_type == "Polygon"  # the pieces touch each other
+    assert all(signed_volume(p) > 0 for p in pieces)  # mirrored pieces still point outward
+
+
+# ---------------------------------------------------------------------------------- SVG
+def test_svg_parses_with_one_path_and_clip_per_copy(tmp_path, tile):
+    g, m, V = tile
+    pic = T.render_tile_image(m, V, torch.rand(1, 16, 16), pixels_per_unit=30.0)
+    ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, tile_png=pic, phi=0.3, rings=1)
+    root = ET.parse(tmp_path / "t.svg").getroot()
+    K = len(ek.tile_copies(g, V, rings=1))
+    paths = root.findall(f".//{SVG}path")
+    clips = root.findall(f".//{SVG}clipPath")
+    assert len(paths) == K and len(clips) == K
+    assert len(root.findall(f".//{SVG}image")) == 1  # the picture is embedded once
+    assert root.get("width").endswith("mm")
+    # each copy's picture transform puts the picture's outline onto the copy's path
+    ppu, (x0, y1) = pic.pixels_per_unit, pic.origin
+    Q = V.numpy()[m.boundary_loop]
+    Q_pic = np.c_[(Q[:, 0] - x0) * ppu, (y1 - Q[:, 1]) * ppu]  # picture pixels, y down
+    groups = root.findall(f".//{SVG}g[@clip-path]")
+    assert len(groups) == K
+    by_id = {p.get("id"): p for p in paths}
+    for grp in groups:
+        k = re.search(r"clip-(\d+)", grp.get("clip-path")).group(1)
+        use = grp.find(f"{SVG}use")
+        a, b, c, d, e, f = map(float, re.search(r"matrix\(([^)]*)\)",
+                                                use.get("transform")).group(1).split())
+        mapped = Q_pic @ np.array([[a, b], [c, d]]) + (e, f)
+        d_attr = by_id[f"outline-{k}"].get("d")
+        pts = np.array([[float(v) for v in q.split(",")] for q in d_attr[2:-2].split()])
+        assert np.allclose(mapped, pts, atol=2e-3)
+
+
+def test_svg_without_picture_is_flat_outlines(tmp_path, tile):
+    g, m, V = tile
+    ex.save_tiling_svg(tmp_path / "flat.svg", m, V, g, colouring="none", rings=0)
+    root = ET.parse(tmp_path / "flat.svg").getroot()
+    paths = root.findall(f".//{SVG}path")
+    assert len(paths) == g.copies_per_cell and not root.findall(f".//{SVG}clipPath")
+    assert all(p.get("fill") == "none" for p in paths)
+
+
+# ---------------------------------------------------------------------------------- OBJ
+def test_obj_round_trip(tmp_path, tile):
+    g, m, V = tile
+    ex.save_obj(tmp_path / "tile.obj", m, V, texture=torch.rand(3, 8, 8))
+    lines = (tmp_path / "tile.obj").read_text().splitlines()
+    count = {k: sum(1 for ln in lines if ln.split(" ", 1)[0] == k) for k in ("v", "vt", "f")}
+    assert count == {"v": m.n_vertices, "vt": m.n_vertices, "f": len(m.faces)}
+    assert "mtllib tile.mtl" in lines
+    assert "map_Kd tile.png" in (tmp_path / "tile.mtl").read_text()
+    assert np.asarray(Image.open(tmp_path / "tile.png")).shape == (8, 8, 3)
+    back = pv.read(tmp_path / "tile.obj")
+    assert back.n_cells == len(m.faces)
+    assert np.allclose(np.asarray(back.points)[:, :2].min(axis=0), V.numpy().min(axis=0))
+    assert leftovers(tmp_path) == []
+
+
+def test_obj_bad_input(tmp_path, tile):
+    g, m, V = tile
+    with pytest.raises(ValueError, match=r"V: expected shape \(\d+, 2\)"):
+        ex.save_obj(tmp_path / "t.obj", m, V[:, :1])
+    with pytest.raises(ValueError, match=r"texture: expected shape \(C, Ht, Wt\)"):
+        ex.save_obj(tmp_path / "t.obj", m, V, texture=torch.rand(8, 8))
+    assert list(tmp_path.iterdir()) == []

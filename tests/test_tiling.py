@@ -1,0 +1,162 @@
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+import escherkit as ek  # noqa: E402
+from escherkit import tiling as T  # noqa: E402
+
+WHITE = torch.ones(1, 4, 4)
+
+
+def random_tile(name, res=8, sigma=1.5, seed=0):
+    g = ek.get_group(name)
+    m = ek.make_mesh(g, res)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(m, g)(torch.randn(m.n_edges, generator=gen,
+                                               dtype=torch.float64) * sigma)
+    return g, m, V.numpy()
+
+
+def inner_point(m, V):
+    """The point of the tile farthest from its outline (pole of inaccessibility)."""
+    from shapely.geometry import Polygon
+    from shapely.ops import polylabel
+
+    p = polylabel(Polygon(V[m.boundary_loop]), tolerance=1e-4)
+    return np.array([p.x, p.y])
+
+
+def to_pixel(p, extent, size):
+    xmin, xmax, ymin, ymax = extent
+    ppu = size / (xmax - xmin)
+    return int((ymax - p[1]) * ppu), int((p[0] - xmin) * ppu)
+
+
+@pytest.mark.parametrize("name,count", [("632", 6), ("o", 1), ("xx", 2), ("442", 4),
+                                        ("*632", 12), ("2222", 2)])
+def test_orientation_classes_count_distinct_linear_parts(name, count):
+    maps = ek.tile_copies(name, rings=1)
+    labels = T.orientation_classes(maps)
+    assert labels.dtype == np.int64 and labels.shape == (len(maps),)
+    assert labels[0] == 0 and len(np.unique(labels)) == count
+    for k in range(len(maps)):  # same label <=> same linear part (a pure translation apart)
+        same = np.all(np.isclose(maps[:, :, :2], maps[k, :, :2], atol=1e-9), axis=(1, 2))
+        assert np.array_equal(same, labels == labels[k])
+
+
+def test_orientation_classes_bad_shape():
+    with pytest.raises(ValueError, match=r"expected shape \(K, 2, 3\), got \(4, 2, 2\)"):
+        T.orientation_classes(np.zeros((4, 2, 2)))
+
+
+@pytest.mark.parametrize("name", ["632", "442", "xx", "*x"])
+def test_white_texture_covers_the_window_without_seams(name):
+    g, m, V = random_tile(name)
+    img = T.tiling_image(m, V, WHITE, g, phi=0.4, size=160, colouring="none", outline=False,
+                         background="black")
+    assert img.shape == (160, 160, 3) and img.dtype == np.float32
+    assert img.min() > 0.999  # white everywhere: no seam, no uncovered pixel
+
+
+def test_uncovered_pixels_show_the_background():
+    g, m, V = random_tile("442")
+    # the copies of one lattice cell, in a window with room around them
+    maps = ek.tile_copies(g, V, rings=0)
+    pts = np.concatenate([V @ gk[:, :2].T + gk[:, 2] for gk in maps])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    c, r = (lo + hi) / 2, 0.6 * float(np.max(hi - lo))
+    ext = (c[0] - r, c[0] + r, c[1] - r, c[1] + r)
+    img = T.tiling_image(m, V, WHITE, g, size=128, rings=0, colouring="none", outline=False,
+                         background="black", extent=ext)
+    cover = img[..., 0].sum() / (128 / (2 * r)) ** 2  # covered area in tile units
+    assert cover == pytest.approx(len(maps) * g.area, rel=1e-4)
+    assert img[0, 0].max() == 0.0
+
+
+def test_copies_of_different_classes_get_different_tints():
+    g, m, V = random_tile("632", res=10)
+    size, ext = 200, T.default_extent(g, V)
+    img = T.tiling_image(m, V, WHITE, g, size=size, extent=ext, colouring="orientation",
+                         outline=False)
+    maps = ek.tile_copies(g, V, rings=1)
+    labels = T.orientation_classes(maps)
+    p = inner_point(m, V)
+    seen = {}
+    for lab, gk in zip(labels, maps):
+        r, c = to_pixel(gk[:, :2] @ p + gk[:, 2], ext, size)
+        if 0 <= r < size and 0 <= c < size:
+            seen.setdefault(int(lab), []).append(img[r, c])
+    assert len(seen) == 6
+    palette = np.stack([T._rgb(c) for c in T.PALETTE])
+    for lab, cols in seen.items():
+        assert np.allclose(cols, palette[lab], atol=2e-3)  # white x tint = tint
+    means = np.stack([np.mean(v, axis=0) for v in seen.values()])
+    gaps = np.linalg.norm(means[:, None] - means[None], axis=-1)
+    assert gaps[~np.eye(len(means), dtype=bool)].min() > 0.05
+
+
+def test_texture_tint_multiplies_luminance_and_outline_is_dark():
+    g, m, V = random_tile("442", res=10)
+    size, ext = 256, T.default_extent(g, V)
+    grey = torch.full((3, 4, 4), 0.5)
+    img = T.tiling_image(m, V, grey, g, size=size, extent=ext, outline=True,
+                         outline_width=3.0, dtype="uint8")
+    assert img.dtype == np.uint8 and img.shape == (size, size, 3)
+    r, c = to_pixel(inner_point(m, V), ext, size)
+    assert np.allclose(img[r, c] / 255, 0.5 * T._rgb(T.PALETTE[0]), atol=3 / 255)
+    # the middle of a boundary edge lies under the outline
+    b = m.boundary_loop
+    r, c = to_pixel(0.5 * (V[b[1]] + V[b[2]]), ext, size)
+    assert img[r, c].max() < 80
+
+
+def test_random_colouring_is_seeded():
+    maps = ek.tile_copies("o", rings=2)
+    a = T.copy_colours(maps, "random", seed=1)
+    assert np.array_equal(a, T.copy_colours(maps, "random", seed=1))
+    assert not np.array_equal(a, T.copy_colours(maps, "random", seed=2))
+    assert len({tuple(c) for c in a}) > 1
+
+
+def test_tile_image_alpha_is_the_tile_area():
+    g, m, V = random_tile("632")
+    tile = T.render_tile_image(m, V, WHITE, pixels_per_unit=40.0)
+    assert float(tile.alpha.sum()) / 40.0**2 == pytest.approx(g.area, rel=1e-4)
+    rgba = tile.rgba()
+    assert rgba.shape == (*tile.shape, 4) and rgba.dtype == np.float32
+
+
+def test_bad_inputs_name_expected_and_got():
+    g, m, V = random_tile("442")
+    with pytest.raises(ValueError, match=r"texture: expected shape \(C, Ht, Wt\).*got \(2, 4, 4\)"):
+        T.tiling_image(m, V, torch.ones(2, 4, 4), g, size=32)
+    with pytest.raises(ValueError, match=r"V: expected shape \(\d+, 2\).*got \(3, 2\)"):
+        T.tiling_image(m, V[:3], WHITE, g, size=32)
+    with pytest.raises(ValueError, match="colouring: expected one of"):
+        T.tiling_image(m, V, WHITE, g, size=32, colouring="rainbow")
+    with pytest.raises(ValueError, match="size: expected a positive int"):
+        T.tiling_image(m, V, WHITE, g, size=0)
+    with pytest.raises(ValueError, match="extent: expected xmin < xmax"):
+        T.tiling_image(m, V, WHITE, g, size=32, extent=(1, 0, 0, 1))
+
+
+def test_plot_helpers_draw_every_copy():
+    g, m, V = random_tile("xx")
+    fig, (a, b) = plt.subplots(1, 2)
+    T.plot_tile(a, m, g, V)
+    g4 = ek.get_group("442")
+    T.plot_tile(b, ek.make_mesh(g4, 5), g4)
+    labels = sorted(t.get_text() for t in b.texts if t.get_text())
+    assert labels == sorted(str(o) for _, o in g4.cones)
+    b.clear()
+    coll = T.plot_tiling(b, m, g, V, rings=1, phi=0.3)
+    assert len(coll.get_paths()) == len(ek.tile_copies(g, V, rings=1))
+    gm = ek.get_group("*632")
+    T.plot_tile(a, ek.make_mesh(gm, 5), gm, show_mesh=False)
+    plt.close(fig)
