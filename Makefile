@@ -23,13 +23,16 @@ test: $(STAMP) lint
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
 demo: $(STAMP)
-	MPLBACKEND=Agg $(PY) -m escherkit.reports demo
+	$(PY) -m escherkit.reports demo --only 04
 
 reports: $(STAMP)
-	MPLBACKEND=Agg $(PY) -m escherkit.reports full
+	$(PY) -m escherkit.reports full
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_embedding.py
+	$(PY) benchmarks/bench_render.py
+	$(PY) benchmarks/bench_tiling.py
+	$(PY) benchmarks/bench_step.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

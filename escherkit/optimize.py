@@ -173,7 +173,7 @@ class TileOptimizer:
         self.embedding = OrbifoldTutte(self.mesh, self.group, laplacian=cfg.laplacian)
         self.phi = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
         g = torch.Generator().manual_seed(cfg.seed + 1)
-        tex0 = 0.1 * torch.randn(cfg.channels, cfg.texture_size, cfg.texture_size, generator=g)
+        tex0 = 0.02 * torch.randn(cfg.channels, cfg.texture_size, cfg.texture_size, generator=g)
         self.texture_logits = torch.nn.Parameter(tex0.to(self.device))
         lr_theta = cfg.lr_texture if cfg.equal_learning_rates else cfg.lr_theta
         groups = [{"params": [self.texture_logits], "lr": cfg.lr_texture}]
@@ -399,7 +399,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     save_png(run_dir / "texture.png", np.moveaxis(tex, 0, -1))
     tile = tile_picture(opt, size=512)
     save_png(run_dir / "tile.png", tile)
-    save_obj(run_dir / "tile.obj", opt.mesh, V, texture=tex)
+    save_obj(run_dir / "mesh.obj", opt.mesh, V, texture=tex)
     img = tiling_image(opt.mesh, V, torch.from_numpy(tex), opt.group, phi=phi,
                        size=tiling_size)
     save_png(run_dir / "tiling.png", img)
@@ -430,7 +430,8 @@ def tile_picture(opt: TileOptimizer, size: int = 512) -> np.ndarray:
 
 
 def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool = False,
-             callback=None, progress: bool = True, preview_every: int = 0) -> OptimizeResult:
+             callback=None, progress: bool = True, preview_every: int = 0,
+             overwrite: bool = False) -> OptimizeResult:
     """Run (or resume) an optimisation and save its results.
 
     Parameters
@@ -440,11 +441,14 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         Built from ``config.guidance`` when left out.
     out_dir : path, optional
         Run folder: config.json, checkpoint.pt (every ``config.checkpoint_every`` steps,
-        written atomically), and at the end params.pt, history.csv, tile.obj, texture.png,
+        written atomically), and at the end params.pt, history.csv, mesh.obj (+ .mtl, .png),
+        texture.png,
         tile.png, tiling.png, tiling.svg, result.json.  ``None``: nothing is written.
     resume : bool
         Continue from ``out_dir/checkpoint.pt``; refused when the saved config differs
         (other than ``steps``, ``checkpoint_every`` and ``device``).
+    overwrite : bool
+        Start afresh in an ``out_dir`` that holds a run (otherwise that is refused).
     callback : callable(optimizer, row), optional
         Called after every step (e.g. a live view).
     preview_every : int
@@ -470,9 +474,10 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
                 raise ValueError(f"refusing to resume {run_dir} with a different config "
                                  f"({listing}); use a new out_dir or the saved config")
             opt.load_state_dict(state)
-        elif ckpt.exists():
+        elif ckpt.exists() and not overwrite:
             raise FileExistsError(f"{run_dir} holds a run already; pass resume=True to "
-                                  "continue it, or choose another out_dir")
+                                  "continue it, overwrite=True to start afresh, or choose another "
+                                  "out_dir")
         atomic_write_text(run_dir / "config.json", json.dumps(config.to_dict(), indent=2))
     view = LiveView(opt) if preview_every else None
     bar = tqdm(total=config.steps, initial=opt.step_count, disable=not progress,

@@ -85,18 +85,20 @@ def test_resume_refuses_a_different_config(tmp_path):
 def test_run_folder_holds_valid_results(tmp_path):
     res = optimize(small(steps=3, rgb=True), out_dir=tmp_path / "run", progress=False)
     run = tmp_path / "run"
-    for name in ["config.json", "params.pt", "history.csv", "tile.obj", "texture.png",
+    for name in ["config.json", "params.pt", "history.csv", "mesh.obj", "texture.png",
                  "tile.png", "tiling.png", "tiling.svg", "result.json", "checkpoint.pt"]:
         assert (run / name).exists(), name
     assert not list(run.glob(".*tmp*"))  # nothing half-written left behind
     saved = json.loads((run / "result.json").read_text())
     assert saved["valid"] and saved["steps"] == 3
     # the saved mesh is in the canonical frame: it checks out against the group as is
-    lines = [ln.split() for ln in (run / "tile.obj").read_text().splitlines()]
+    lines = [ln.split() for ln in (run / "mesh.obj").read_text().splitlines()]
     V = np.array([[float(x) for x in ln[1:3]] for ln in lines if ln and ln[0] == "v"])
     assert ek.check_tile(res.mesh, res.group, V).ok
     np.testing.assert_allclose(V, res.V, atol=1e-6)
     assert res.texture.shape == (3, 16, 16)
+    from PIL import Image
+    assert Image.open(run / "tile.png").mode == "RGBA"  # the tile picture, with its alpha
     assert len((run / "history.csv").read_text().splitlines()) == 4
 
 

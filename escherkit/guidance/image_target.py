@@ -211,7 +211,17 @@ class ImageTargetGuidance(Guidance):
         return self._cache[key]
 
     def _blur(self, x: torch.Tensor, sigma: float) -> torch.Tensor:
+        """Gaussian blur of width ``sigma`` (fraction of the shorter side).
+
+        Wide blurs run on a box-downsampled copy (a factor that leaves about 2 pixels of
+        sigma), so their cost does not grow with the width: a 25-pixel blur of a 256
+        render costs what a 3-pixel one does.
+        """
         s = sigma * min(x.shape[-2:])
+        f = 2 ** max(0, int(math.floor(math.log2(max(s / 2.0, 1.0)))))
+        if f > 1:
+            x = torch.nn.functional.avg_pool2d(x, f, ceil_mode=True)
+            s = s / f
         k = 2 * math.ceil(3 * s) + 1
         return gaussian_blur2d(x, (k, k), (s, s), border_type="constant")
 
