@@ -330,6 +330,36 @@ class TutteSystem:
         self.const = np.bincount(slot[: len(cr)], weights=cv, minlength=nnz)
         self.coef = sp.csr_matrix((wv, (slot[len(cr):], we)), shape=(nnz, E))
         self.coef_t = self.coef.T.tocsr()
+        self.complex = self._complex_form()
+
+    def _complex_form(self):
+        """The system as n complex equations in z = x + iy, when it is C-linear.
+
+        With only rotations and translations (no mirror, no glide) every 2x2 block of A is
+        ``[[a, -b], [b, a]]``, i.e. multiplication by ``a + ib``: the complex system has
+        half the unknowns and factorises about twice as fast.  ``None`` otherwise.
+        """
+        n = self.n
+        rng = np.random.default_rng(0)
+        A = self.matrix(rng.uniform(0.05, 0.95, self.n_edges)).tocsr()
+        B = self.matrix(rng.uniform(0.05, 0.95, self.n_edges)).tocsr()
+        for M in (A, B):
+            if (abs(M[0::2, 1::2] + M[1::2, 0::2]).max() > 0
+                    or abs(M[1::2, 1::2] - M[0::2, 0::2]).max() > 0):
+                return None
+        bi, bj = self.rows // 2, self.cols // 2
+        blocks, slot = np.unique(bj * n + bi, return_inverse=True)
+        slot = slot.ravel()
+        re = (self.rows % 2 == 0) & (self.cols % 2 == 0)
+        im = (self.rows % 2 == 1) & (self.cols % 2 == 0)
+        nb = len(blocks)
+        pick = sp.csr_matrix((np.where(re, 1.0, 0.0) + np.where(im, 1j, 0.0),
+                              (slot, np.arange(len(slot)))), shape=(nb, len(slot)))
+        rows, cols = blocks % n, blocks // n
+        return {"rows": rows, "cols": cols, "indptr": np.searchsorted(cols, np.arange(n + 1)),
+                "const": pick @ self.const, "coef": (pick @ self.coef).tocsr(),
+                "coef_h": (pick @ self.coef).T.conj().tocsr(),
+                "rhs": self.rhs[0::2] + 1j * self.rhs[1::2]}
 
     # ------------------------------------------------------------------ solving
     def matrix(self, w: np.ndarray) -> sp.csc_matrix:
@@ -337,18 +367,13 @@ class TutteSystem:
         data = self.const + self.coef @ np.asarray(w, dtype=np.float64)
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(2 * self.n, 2 * self.n))
 
-    def factorize(self, w: np.ndarray):
-        """Sparse LU factors of ``A(w)`` (SuperLU, minimum degree on A + A^T)."""
-        return spla.splu(self.matrix(w), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                         options={"SymmetricMode": True})
+    def factorize(self, w: np.ndarray) -> Factorization:
+        """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve."""
+        return Factorization(self, np.asarray(w, dtype=np.float64))
 
     def solve(self, w: np.ndarray) -> np.ndarray:
         """Vertex positions (n, 2) for weights ``w`` (E,) of any sign (no validity check)."""
-        return self.factorize(w).solve(self.rhs).reshape(self.n, 2)
-
-    def weight_gradient(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """``-lambda^T (dA/dw_e) x`` for every edge e, given the adjoint ``lambda``."""
-        return -(self.coef_t @ (lam[self.rows] * x[self.cols]))
+        return self.factorize(w).solve().reshape(self.n, 2)
 
     # ---------------------------------------------------------------- residuals
     def boundary_residual(self, V: np.ndarray) -> float:
@@ -367,23 +392,64 @@ class TutteSystem:
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
 
 
+def _splu(A):
+    # minimum degree on A + A^T and a preference for diagonal pivots: the equations of
+    # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric
+    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
+
+
+class Factorization:
+    """LU factors of ``A(w)``: the solution and, from the same factors, the adjoint.
+
+    ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
+    g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
+    ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
+    """
+
+    def __init__(self, system: TutteSystem, w: np.ndarray):
+        self.system = s = system
+        c = s.complex
+        if c is None:
+            self.lu = _splu(s.matrix(w))
+        else:
+            data = c["const"] + c["coef"] @ w
+            n = s.n
+            self.lu = _splu(sp.csc_matrix((data, c["rows"], c["indptr"]), shape=(n, n)))
+
+    def solve(self) -> np.ndarray:
+        s = self.system
+        if s.complex is None:
+            return self.lu.solve(s.rhs)
+        z = self.lu.solve(s.complex["rhs"])
+        return np.stack([z.real, z.imag], axis=1).ravel()
+
+    def gradient(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        s = self.system
+        if s.complex is None:
+            lam = self.lu.solve(g, trans="T")
+            return -(s.coef_t @ (lam[s.rows] * x[s.cols]))
+        c = s.complex
+        lam = self.lu.solve(g[0::2] + 1j * g[1::2], trans="H")
+        z = x[0::2] + 1j * x[1::2]
+        # dL = Re(conj(g) dz), dz = -A^-1 dA z  =>  dL/dw_e = -Re(lambda^H A_e z)
+        return -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]]))).real
+
+
 class _TutteSolve(torch.autograd.Function):
     """x = A(w)^{-1} b with the adjoint backward; one factorisation per forward."""
 
     @staticmethod
     def forward(ctx, w, system):
-        wn = w.detach().cpu().numpy()
-        lu = system.factorize(wn)
-        x = lu.solve(system.rhs)
-        ctx.lu, ctx.x, ctx.system = lu, x, system
+        factors = system.factorize(w.detach().cpu().numpy())
+        x = factors.solve()
+        ctx.factors, ctx.x = factors, x
         return torch.from_numpy(x)
 
     @staticmethod
     def backward(ctx, grad_x):
         g = grad_x.detach().cpu().numpy().astype(np.float64)
-        lam = ctx.lu.solve(g, trans="T")
-        gw = ctx.system.weight_gradient(ctx.x, lam)
-        return torch.from_numpy(gw), None
+        return torch.from_numpy(ctx.factors.gradient(ctx.x, g)), None
 
 
 def solve_tutte(system: TutteSystem, w: torch.Tensor) -> torch.Tensor:

@@ -75,9 +75,11 @@ def test_shifted_copy_shows_overlap_and_gap():
     assert r.overlap > 1e-6 and r.gap > 1e-6 and not r.ok
 
 
-def test_gradient_matches_finite_differences():
-    mesh = ek.make_mesh("333", 4)
-    emb = ek.OrbifoldTutte(mesh, "333")
+@pytest.mark.parametrize("name", ["333", "4*2"])  # complex form, real form
+def test_gradient_matches_finite_differences(name):
+    mesh = ek.make_mesh(name, 4)
+    emb = ek.OrbifoldTutte(mesh, name)
+    assert (emb.system.complex is not None) == (name == "333")
     theta = random_theta(mesh.n_edges, 1.0, seed=1).requires_grad_()
     assert torch.autograd.gradcheck(lambda t: emb(t), (theta,), eps=1e-6, atol=1e-7)
 
