@@ -44,9 +44,9 @@ def main(argv=None):
 
     t_step, _ = timed(opt.step, args.repeat)
     t_emb, V = timed(opt.vertices, args.repeat)
-    t_emb_bwd, _ = timed(lambda: torch.autograd.grad(opt.vertices().sum(),
-                                                     opt.embedding.theta), args.repeat)
-    t_emb_bwd -= t_emb
+    upstream = torch.ones_like(V)
+    t_emb_bwd, _ = timed(lambda: torch.autograd.grad(V, opt.embedding.theta, upstream,
+                                                     retain_graph=True), args.repeat)
     Vd = V.detach().requires_grad_()
     t_render, out = timed(lambda: opt.render(Vd, textured=True), args.repeat)
     img = out.image.detach().requires_grad_()
@@ -67,7 +67,7 @@ def main(argv=None):
             ("render + guidance backward", t_back)]
     for name, t in rows:
         print(f"{name:32s} {1e3 * t:8.1f} ms  {100 * t / t_step:5.1f}%")
-    share = (t_emb + max(t_emb_bwd, 0.0)) / t_step
+    share = (t_emb + t_emb_bwd) / t_step
     print(f"embedding share of the step: {100 * share:.1f}%")
 
 

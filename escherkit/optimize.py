@@ -37,6 +37,8 @@ from .mesh import make_mesh
 from .render import Camera, frame_tile, random_similarity, render_tiles
 
 CHECKPOINT = "checkpoint.pt"
+#: Guidance kinds with a target picture: rendered in a fixed window scaled to its mask.
+TARGET_KINDS = ("image", "composite")
 
 
 @dataclass
@@ -46,7 +48,9 @@ class OptimizeConfig:
     The defaults are the paper's for SDS (batch 8, 6000 steps, learning rates 0.1 for
     theta and 0.01 for the texture, greyscale, random backgrounds, texture dropped in half
     of the steps).  ``guidance`` describes how to rebuild the guidance on resume, e.g.
-    ``{"kind": "image", "target": "bird"}`` or ``{"kind": "sds", "prompt": "A dolphin"}``.
+    ``{"kind": "image", "target": "bird"}``, ``{"kind": "composite", "target": "bird"}``
+    (the picture alone must match the target on a plain background) or
+    ``{"kind": "sds", "prompt": "A dolphin"}``.
     """
 
     group: str = "632"
@@ -108,20 +112,22 @@ class OptimizeConfig:
 
 def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = None):
     """Build the guidance that ``spec`` (``OptimizeConfig.guidance``) describes."""
-    from .guidance import ImageTargetGuidance, SDSGuidance
+    from .guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
 
     spec = dict(spec)
     kind = spec.pop("kind")
     if kind == "image":
         return ImageTargetGuidance(spec.pop("target"), **spec)
+    if kind == "composite":
+        return CompositeTargetGuidance(spec.pop("target"), **spec)
     if kind == "sds":
         prompt = spec.pop("prompt")
         prompts = prompt if isinstance(prompt, list) else [prompt]
         first = SDSGuidance(prompts[0], device=device, generator=generator, **spec)
         return [first] + [first.with_prompt(p) for p in prompts[1:]] if len(prompts) > 1 \
             else first
-    raise ValueError(f"unknown guidance kind {kind!r}; expected 'image' or 'sds' (or pass a "
-                     "guidance object)")
+    raise ValueError(f"unknown guidance kind {kind!r}; expected 'image', 'composite' or 'sds' "
+                     "(or pass a guidance object)")
 
 
 def split_faces(mesh, k: int) -> list[np.ndarray]:
@@ -191,7 +197,8 @@ class TileOptimizer:
         self.faces = torch.as_tensor(self.mesh.faces, device=self.device)
         self.uv = torch.as_tensor(self.mesh.uv, dtype=torch.float32, device=self.device)
         self.sym_maps = symmetry_maps(self.group) if cfg.internal_symmetry else None
-        self._window = self._image_window() if cfg.guidance.get("kind") == "image" else None
+        self._window = self._image_window() if cfg.guidance.get("kind") in TARGET_KINDS \
+            else None
         self.step_count = 0
         self.history: list[dict] = []
 
@@ -238,7 +245,7 @@ class TileOptimizer:
     def cameras(self, V: torch.Tensor) -> Camera:
         cfg = self.config
         B, S = cfg.batch_size, cfg.render_size
-        phi = self.phi.to(torch.float32).expand(B)
+        phi = self.phi.to(device=self.device, dtype=torch.float32).expand(B)
         if self._window is not None:
             # a fixed window: the target's mask covers the tile's area, centred on the tile
             scale = torch.full((B,), 2.0 / self._window, dtype=torch.float32,
@@ -254,7 +261,7 @@ class TileOptimizer:
                              phi=phi)
         if cfg.augment:
             cam = random_similarity(cam, self.generator, max_rotation=0.0 if
-                                    cfg.guidance.get("kind") == "image" else math.pi / 8,
+                                    cfg.guidance.get("kind") in TARGET_KINDS else math.pi / 8,
                                     scale_range=(0.9, 1.1), max_translation=0.05)
         return cam
 
@@ -363,6 +370,7 @@ class OptimizeResult:
     history: list
     report: TileReport
     run_dir: Path | None
+    config: OptimizeConfig | None = None
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
@@ -412,7 +420,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
                "final_loss": opt.history[-1]["loss"] if opt.history else None}
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
     return OptimizeResult(opt.mesh, opt.group, V, phi, opt.embedding.theta.detach().numpy(),
-                          tex, list(opt.history), report, run_dir)
+                          tex, list(opt.history), report, run_dir, opt.config)
 
 
 def tile_picture(opt: TileOptimizer, size: int = 512) -> np.ndarray:
@@ -509,7 +517,7 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         tex = opt.texture().detach().cpu().numpy()
     return OptimizeResult(opt.mesh, opt.group, V, float(opt.phi.detach()),
                           opt.embedding.theta.detach().numpy(), tex, list(opt.history),
-                          check_tile(opt.mesh, opt.group, V), None)
+                          check_tile(opt.mesh, opt.group, V), None, opt.config)
 
 
 class LiveView:
