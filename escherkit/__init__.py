@@ -9,7 +9,13 @@
 """
 
 from .checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
-from .embedding import OrbifoldTutte, TutteSystem, theta_from_weights, weights_from_theta
+from .embedding import (
+    OrbifoldTutte,
+    TutteSystem,
+    random_theta,
+    theta_from_weights,
+    weights_from_theta,
+)
 from .groups import GroupSpec, get_group, group_names
 from .mesh import TileMesh, make_mesh
 from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
@@ -20,6 +26,7 @@ __version__ = "0.1.0"
 __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
     "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "get_group", "group_names",
-    "make_mesh", "optimize", "plot_tile", "plot_tiling", "signed_areas", "theta_from_weights",
+    "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta", "signed_areas",
+    "theta_from_weights",
     "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",
 ]

@@ -20,6 +20,7 @@ import torch
 
 from .groups import GroupSpec, get_group
 from .groups import isometry as iso
+from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
@@ -40,83 +41,33 @@ def theta_from_weights(w) -> np.ndarray:
     return np.log(p) - np.log1p(-p)
 
 
-@dataclass(frozen=True, eq=False)
-class CornerClass:
-    """Corners of the basic tile that are one point of the orbifold.
+def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
+                 modes: int = 3) -> torch.Tensor:
+    """Random edge parameters (E,) float64 of standard deviation ``std``.
 
-    ``members[k]`` sits at ``isometries[k](v_rep)`` with ``rep = members[0]``.  A class is
-    *singular* (a cone point or a mirror corner, total angle below 2 pi, or below pi on a
-    mirror): it is fixed.  A *regular* class (total angle 2 pi, or pi on a mirror) moves:
-    it obeys the glued harmonic equation like any other vertex.
+    ``smooth=False``: i.i.d. normal per directed edge (such noise averages out: the tile
+    barely moves).  ``smooth=True``: a smooth random field over the tile - a few random
+    plane waves of a pull along the edge direction, an anisotropic stretch and a level -
+    which bends the tile into Escher-like shapes.  Reproducible from ``seed``.
     """
+    rng = np.random.default_rng(seed)
+    if not smooth:
+        return torch.as_tensor(std * rng.standard_normal(mesh.n_edges))
+    X, (src, dst) = mesh.vertices, mesh.edges.T
+    mid, d = 0.5 * (X[src] + X[dst]), X[dst] - X[src]
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    size = float(np.ptp(X, axis=0).max())
 
-    members: tuple
-    isometries: np.ndarray    # (c, 2, 3)
-    angle: float              # total interior angle, radians
-    mirror: int | None        # a mirror side through the representative, if any
-    singular: bool
+    def waves(dim):
+        out = np.zeros((len(mid), dim))
+        for _ in range(modes):
+            k = rng.normal(size=2) * 2 * np.pi / size
+            out += np.cos(mid @ k + rng.uniform(0, 2 * np.pi))[:, None] * rng.normal(size=dim)
+        return out
 
-
-def corner_classes(group: GroupSpec) -> list[CornerClass]:
-    """Group the corners of ``group``'s basic tile into points of the orbifold."""
-    k = group.n_sides
-    links = {c: [] for c in range(k)}
-    for p in group.pairings:
-        a0, a1, b0, b1 = p.a, (p.a + 1) % k, p.b, (p.b + 1) % k
-        for u, v in ((a0, b0), (a1, b1)) if p.reverses_orientation else ((a0, b1), (a1, b0)):
-            links[u].append((v, p.g))
-            links[v].append((u, iso.inverse(p.g)))
-    mirror_sides = set(group.mirrors)
-    C = group.corners
-    seen, out = set(), []
-    for c0 in range(k):
-        if c0 in seen:
-            continue
-        G = {c0: iso.IDENTITY}
-        stack = [c0]
-        while stack:
-            u = stack.pop()
-            for v, g in links[u]:
-                if v not in G:
-                    G[v] = iso.compose(g, G[u])
-                    stack.append(v)
-        seen |= set(G)
-        on_mirror = [c for c in G if (c in mirror_sides or (c - 1) % k in mirror_sides)]
-        mirror_corner = any(c in mirror_sides and (c - 1) % k in mirror_sides for c in G)
-        total = float(sum(_interior_angle(C, c) for c in G))
-        full = np.pi if on_mirror else 2 * np.pi
-        singular = mirror_corner or total < full - 1e-6
-        rep = on_mirror[0] if on_mirror else c0
-        # re-base the isometries on the representative
-        base = iso.inverse(G[rep])
-        members = [rep] + sorted(c for c in G if c != rep)
-        isos = np.stack([iso.compose(G[c], base) for c in members])
-        mside = None
-        if on_mirror:
-            mside = rep if rep in mirror_sides else (rep - 1) % k
-        out.append(CornerClass(tuple(members), isos, total, mside, bool(singular)))
-    return out
-
-
-def _interior_angle(C: np.ndarray, c: int) -> float:
-    k = len(C)
-    u, w = C[(c + 1) % k] - C[c], C[c - 1] - C[c]
-    ang = np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w)
-    return float(ang if ang > 0 else ang + 2 * np.pi)
-
-
-def translation_symmetries(group: GroupSpec) -> np.ndarray:
-    """(d, 2) orthonormal directions along which translating the whole tile keeps every
-    boundary condition (d = 0, 1 or 2).  Such a group needs a gauge: one point pinned."""
-    if any(cc.singular for cc in corner_classes(group)):
-        return np.zeros((0, 2))
-    mats = [p.g[:, :2] - np.eye(2) for p in group.pairings]
-    mats += [r[:, :2] - np.eye(2) for r in group.mirror_reflections()]
-    if not mats:
-        return np.eye(2)
-    _, sv, vt = np.linalg.svd(np.concatenate(mats))
-    rank = int(np.sum(sv > 1e-9))
-    return vt[rank:]
+    pull, stretch, level = waves(2), waves(2), waves(1)[:, 0]
+    th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
+    return torch.as_tensor(std * (th - th.mean()) / th.std())
 
 
 @dataclass(frozen=True, eq=False)

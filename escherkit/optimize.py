@@ -143,12 +143,12 @@ def split_faces(mesh, k: int) -> list[np.ndarray]:
 
 def symmetry_maps(group) -> np.ndarray:
     """(c,2,3) the group elements that fix the group's most symmetric point (the copies
-    shown together for internal symmetry): a cone point of highest order, else a point
-    of a mirror side."""
+    shown together for internal symmetry): the cone point or mirror corner with the most
+    copies around it (n, or 2n for a mirror corner), else a point of a mirror side."""
     g = get_group(group)
-    if g.cones:
-        corner, _ = max(g.cones, key=lambda co: co[1])
-        point = g.corners[corner]
+    points = [(n, c) for c, n in g.cones] + [(2 * n, c) for c, n in g.mirror_corners]
+    if points:
+        point = g.corners[max(points)[1]]
     elif g.mirrors:
         p0, p1 = g.side_endpoints(g.mirrors[0])
         point = 0.5 * (p0 + p1)

@@ -462,7 +462,8 @@ def plot_tile(ax, mesh: TileMesh, group: GroupSpec | str, V=None, show_mesh: boo
     """Draw the tile with its boundary conditions.
 
     Paired sides share a colour and carry arrows that the pairing maps onto each other;
-    mirror sides are dashed; cone points are marked with their order.
+    mirror sides are dashed; cone points (circles) and mirror corners (diamonds) are
+    marked with their order.
 
     Parameters
     ----------
@@ -496,12 +497,15 @@ def plot_tile(ax, mesh: TileMesh, group: GroupSpec | str, V=None, show_mesh: boo
     for side in group.mirrors:
         Q = V[mesh.sides[side]]
         ax.plot(Q[:, 0], Q[:, 1], color=INK, lw=2.0, ls=(0, (4, 3)), zorder=3)
-    for corner, order in group.cones:
-        x, y = V[mesh.corners[corner]]
-        ax.scatter([x], [y], s=110, color="white", edgecolor=INK, lw=1.2, zorder=5)
-        ax.text(x, y, str(order), ha="center", va="center", fontsize=7, color=INK, zorder=6)
+    for marker, points in (("o", group.cones), ("D", group.mirror_corners)):
+        for corner, order in points:
+            x, y = V[mesh.corners[corner]]
+            ax.scatter([x], [y], s=110 if marker == "o" else 95, marker=marker, color="white",
+                       edgecolor=INK, lw=1.2, zorder=5)
+            ax.text(x, y, str(order), ha="center", va="center", fontsize=7, color=INK,
+                    zorder=6)
     ax.set_aspect("equal")
-    ax.margins(0.04)
+    ax.margins(0.08)  # room for the corner markers
     ax.set_axis_off()
     return ax
 

@@ -72,3 +72,14 @@ def test_cell_isometries_form_a_group_modulo_lattice(group_name):
 def test_mirror_only_groups_are_rigid():
     assert sorted(n for n in ek.group_names() if ek.get_group(n).is_rigid) == sorted(
         ["*2222", "*333", "*442", "*632"])
+
+
+def test_orbifold_name_read_back_from_the_tile(group_name):
+    """Digits before * are the cone orders, digits after it the mirror-corner orders, x a
+    glide and * a mirror: all read off the basic tile's corner angles and sides."""
+    g = ek.get_group(group_name)
+    head, star, tail = g.orbifold.partition("*")
+    assert sorted(n for _, n in g.cones) == sorted(int(c) for c in head if c.isdigit())
+    assert sorted(n for _, n in g.mirror_corners) == sorted(int(c) for c in tail if c.isdigit())
+    assert bool(g.mirrors) == bool(star)
+    assert any(p.reverses_orientation for p in g.pairings) == ("x" in g.orbifold)

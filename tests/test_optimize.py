@@ -108,6 +108,7 @@ def test_split_and_internal_symmetry_run():
     assert res.report.ok
     assert len(symmetry_maps("632")) == 6  # the six copies about the 6-fold centre
     assert len(symmetry_maps("**")) == 2   # a copy and its mirror image
+    assert len(symmetry_maps("*632")) == 12  # the dihedral group of the 6-fold corner
     with pytest.raises(ValueError, match="no cone point or mirror"):
         symmetry_maps("o")
 

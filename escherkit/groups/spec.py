@@ -48,17 +48,15 @@ class GroupSpec:
         Sides matched to each other by an isometry of the group (paper, Eq. 1).
     mirrors : tuple of int
         Sides that lie on mirror lines: their vertices slide along the line.
-    cones : tuple of (int, int)
-        ``(corner, order)`` of the rotation centres, for pictures and teaching.
     copies_per_cell : int
         How many copies of the tile make up one primitive lattice cell.
     description : str
         One line for people.
 
-    All corners are fixed points of the embedding (cone points, mirror corners, and the
-    corners where paired sides meet; the last fixes the translation gauge and the
-    lattice).  Every other boundary vertex is either paired with a twin or slides on a
-    mirror.
+    Which corners are cone points or mirror corners is derived from the corner angles
+    (:attr:`cones`, :attr:`mirror_corners`, :func:`~escherkit.groups.orbifold.corner_classes`):
+    those are fixed points of the embedding; the other corners move like any boundary
+    vertex, paired with a twin or sliding on a mirror.
     """
 
     name: str
@@ -66,7 +64,6 @@ class GroupSpec:
     corners: np.ndarray
     pairings: tuple
     mirrors: tuple = ()
-    cones: tuple = ()
     copies_per_cell: int = 1
     description: str = ""
 
@@ -85,6 +82,23 @@ class GroupSpec:
     @property
     def orbifold(self) -> str:
         return self.name.split("/")[0]
+
+    @cached_property
+    def cones(self) -> tuple:
+        """``(corner, order)`` of each rotation centre of the orbifold (2 pi / order = the
+        total angle of its corner class), one corner per centre."""
+        from .orbifold import corner_classes
+
+        return tuple((cc.members[0], round(2 * np.pi / cc.angle)) for cc in
+                     corner_classes(self) if cc.singular and cc.mirror is None)
+
+    @cached_property
+    def mirror_corners(self) -> tuple:
+        """``(corner, order)`` of each mirror corner (where mirrors meet at pi / order)."""
+        from .orbifold import corner_classes
+
+        return tuple((cc.members[0], round(np.pi / cc.angle)) for cc in
+                     corner_classes(self) if cc.singular and cc.mirror is not None)
 
     @property
     def is_rigid(self) -> bool:
