@@ -71,7 +71,117 @@ def run_profile(profile: str, only: list[str] | None = None, out_dir: Path = REP
     done = []
     for path in tqdm(paths, desc=f"reports ({profile})"):
         done.append(run_notebook(path, params.get(path.stem, {}), out_dir, html=html))
+    write_index(out_dir)
     return done
+
+
+HEADLINE = "HEADLINE:"
+
+
+def _first_image(nb) -> bytes | None:
+    import base64
+
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            data = out.get("data", {})
+            if "image/png" in data:
+                return base64.b64decode(data["image/png"])
+    return None
+
+
+def _headline(nb) -> dict | None:
+    """The last ``HEADLINE: {json}`` line of the notebook's printed (stream) outputs."""
+    found = None
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            if out.get("output_type") != "stream":
+                continue
+            for line in "".join(out.get("text", "")).splitlines():
+                if line.startswith(HEADLINE):
+                    try:
+                        found = json.loads(line[len(HEADLINE):])
+                    except json.JSONDecodeError:
+                        continue
+    return found
+
+
+def _save_figure(png: bytes, path: Path, width: int = 800, max_bytes: int = 300_000) -> None:
+    """Save ``png`` at most ``width`` pixels wide, atomically; when the file would exceed
+    ``max_bytes`` it is stored with a 256-colour palette (and shrunk further if need be)."""
+    import io
+
+    from PIL import Image
+
+    from .atomic import atomic_path
+
+    with Image.open(io.BytesIO(png)) as src:
+        im = src.convert("RGB")
+    if im.width > width:
+        im = im.resize((width, round(im.height * width / im.width)), Image.LANCZOS)
+
+    def encode(img, palette):
+        buf = io.BytesIO()
+        (img.quantize(256, dither=Image.Dither.NONE) if palette else img).save(
+            buf, format="PNG", optimize=True)
+        return buf.getvalue()
+
+    data = encode(im, False)
+    while len(data) > max_bytes:
+        data = encode(im, True)
+        if len(data) <= max_bytes or im.width < 200:
+            break
+        im = im.resize((int(im.width * 0.8), int(im.height * 0.8)), Image.LANCZOS)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def _fmt_value(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def write_index(out_dir: Path = REPORTS) -> Path:
+    """Write ``out_dir/README.md``: a section per executed notebook in ``out_dir``.
+
+    Each section links the ``.ipynb`` (and ``.html`` when present), shows the notebook's
+    first image output (saved as ``figures/<stem>.png``, at most 800 px wide) and its
+    headline numbers: the JSON of the last line ``HEADLINE: {...}`` it printed.
+    """
+    import nbformat
+
+    out_dir = Path(out_dir)
+    lines = ["# escherkit reports", "",
+             "Notebooks executed with papermill (`python -m escherkit.reports PROFILE`). "
+             "This index is rewritten after every run. The executed notebooks and their HTML "
+             "are build artifacts (not kept in git): `make reports` (or `make demo` for 04) "
+             "writes them next to this file; the figures and numbers below are kept.", ""]
+    for nb_path in sorted(out_dir.glob("[0-9][0-9]_*.ipynb")):
+        nb = nbformat.read(nb_path, 4)
+        title = nb_path.stem
+        first = nb.cells[0] if nb.cells else None
+        if first is not None and first.cell_type == "markdown":
+            head = first.source.strip().splitlines()[0] if first.source.strip() else ""
+            title = head.lstrip("#").strip() or title
+        lines += [f"## {title}", ""]
+        links = [f"[notebook]({nb_path.name})"]
+        if nb_path.with_suffix(".html").exists():
+            links.append(f"[html]({nb_path.with_suffix('.html').name})")
+        lines += [" · ".join(links), ""]
+        png = _first_image(nb)
+        if png is not None:
+            fig = out_dir / "figures" / f"{nb_path.stem}.png"
+            _save_figure(png, fig)
+            lines += [f"![{nb_path.stem}](figures/{fig.name})", ""]
+        head = _headline(nb)
+        if head:
+            lines += ["| | |", "|---|---|"]
+            lines += [f"| {k} | {_fmt_value(v)} |" for k, v in head.items()]
+            lines.append("")
+    target = out_dir / "README.md"
+    atomic_write_text(target, "\n".join(lines))
+    return target
 
 
 def main(argv=None) -> int:

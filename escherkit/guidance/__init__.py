@@ -8,11 +8,13 @@ import them when called.
 """
 
 from .base import Guidance, GuidanceOutput, LossGuidance
+from .composite import CompositeTargetGuidance
 from .image_target import ImageTargetGuidance, load_target, target_names
 from .sds import SDSGuidance, WeightsNotFoundError
 from .tiny import build_tiny_sd
 
 __all__ = [
+    "CompositeTargetGuidance",
     "Guidance",
     "GuidanceOutput",
     "ImageTargetGuidance",
