@@ -71,7 +71,8 @@ def main(argv=None):
         mesh = ek.make_mesh(args.group, res)
         emb = ek.OrbifoldTutte(mesh, args.group)
         theta = torch.randn(mesh.n_edges, dtype=torch.float64, requires_grad=True)
-        t_sparse = best_of(sparse_step(emb, theta), args.repeat)
+        # small solves are noisy: more repeats where they are cheap
+        t_sparse = best_of(sparse_step(emb, theta), args.repeat * (6 if res <= 40 else 1))
         g_sparse = theta.grad.clone()
         dense = ""
         ratio = ""

@@ -282,6 +282,7 @@ class TutteSystem:
         self.coef = sp.csr_matrix((wv, (slot[len(cr):], we)), shape=(nnz, E))
         self.coef_t = self.coef.T.tocsr()
         self.complex = self._complex_form()
+        self._perm = None  # fill-reducing ordering, set by the first factorisation
 
     def _complex_form(self):
         """The system as n complex equations in z = x + iy, when it is C-linear.
@@ -343,11 +344,14 @@ class TutteSystem:
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
 
 
-def _splu(A):
+def _splu(A, perm=None):
     # minimum degree on A + A^T and a preference for diagonal pivots: the equations of
-    # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric
-    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+    # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric.
+    # With ``perm`` (that ordering, computed once for the fixed pattern) it is reused.
+    opts = {"diag_pivot_thresh": 0.1, "options": {"SymmetricMode": True}}
+    if perm is None:
+        return spla.splu(A, permc_spec="MMD_AT_PLUS_A", **opts)
+    return spla.splu(A[perm][:, perm].tocsc(), permc_spec="NATURAL", **opts)
 
 
 class Factorization:
@@ -356,32 +360,48 @@ class Factorization:
     ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
     g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
     ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
+    The fill-reducing ordering depends only on the sparsity pattern: it is computed at
+    the first factorisation of a system and reused (``P A P^T`` is factorised as is).
     """
 
     def __init__(self, system: TutteSystem, w: np.ndarray):
         self.system = s = system
         c = s.complex
         if c is None:
-            self.lu = _splu(s.matrix(w))
+            A = s.matrix(w)
         else:
             data = c["const"] + c["coef"] @ w
-            n = s.n
-            self.lu = _splu(sp.csc_matrix((data, c["rows"], c["indptr"]), shape=(n, n)))
+            A = sp.csc_matrix((data, c["rows"], c["indptr"]), shape=(s.n, s.n))
+        if s._perm is None:
+            self.lu = _splu(A)
+            s._perm = np.argsort(self.lu.perm_c)
+            self.perm = None
+        else:
+            self.perm = s._perm
+            self.lu = _splu(A, self.perm)
+
+    def _solve(self, b, trans="N"):
+        if self.perm is None:
+            return self.lu.solve(b, trans=trans)
+        y = self.lu.solve(b[self.perm], trans=trans)
+        out = np.empty_like(y)
+        out[self.perm] = y
+        return out
 
     def solve(self) -> np.ndarray:
         s = self.system
         if s.complex is None:
-            return self.lu.solve(s.rhs)
-        z = self.lu.solve(s.complex["rhs"])
+            return self._solve(s.rhs)
+        z = self._solve(s.complex["rhs"])
         return np.stack([z.real, z.imag], axis=1).ravel()
 
     def gradient(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         s = self.system
         if s.complex is None:
-            lam = self.lu.solve(g, trans="T")
+            lam = self._solve(g, trans="T")
             return -(s.coef_t @ (lam[s.rows] * x[s.cols]))
         c = s.complex
-        lam = self.lu.solve(g[0::2] + 1j * g[1::2], trans="H")
+        lam = self._solve(g[0::2] + 1j * g[1::2], trans="H")
         z = x[0::2] + 1j * x[1::2]
         # dL = Re(conj(g) dz), dz = -A^-1 dA z  =>  dL/dw_e = -Re(lambda^H A_e z)
         return -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]]))).real
