@@ -282,7 +282,7 @@ class TutteSystem:
         self.coef = sp.csr_matrix((wv, (slot[len(cr):], we)), shape=(nnz, E))
         self.coef_t = self.coef.T.tocsr()
         self.complex = self._complex_form()
-        self._perm = None  # fill-reducing ordering, set by the first factorisation
+        self._ordering = None  # fill-reducing ordering, set by the first factorisation
 
     def _complex_form(self):
         """The system as n complex equations in z = x + iy, when it is C-linear.
@@ -344,14 +344,11 @@ class TutteSystem:
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
 
 
-def _splu(A, perm=None):
+def _splu(A):
     # minimum degree on A + A^T and a preference for diagonal pivots: the equations of
-    # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric.
-    # With ``perm`` (that ordering, computed once for the fixed pattern) it is reused.
-    opts = {"diag_pivot_thresh": 0.1, "options": {"SymmetricMode": True}}
-    if perm is None:
-        return spla.splu(A, permc_spec="MMD_AT_PLUS_A", **opts)
-    return spla.splu(A[perm][:, perm].tocsc(), permc_spec="NATURAL", **opts)
+    # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric
+    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
 
 
 class Factorization:
@@ -360,29 +357,34 @@ class Factorization:
     ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
     g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
     ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
-    The fill-reducing ordering depends only on the sparsity pattern: it is computed at
-    the first factorisation of a system and reused (``P A P^T`` is factorised as is).
+    The fill-reducing ordering P depends only on the sparsity pattern: it is computed at
+    the first factorisation of a system; later ones assemble ``P A P^T`` directly (one
+    gather of the non-zeros) and factorise it as it is.
     """
 
     def __init__(self, system: TutteSystem, w: np.ndarray):
         self.system = s = system
         c = s.complex
         if c is None:
-            A = s.matrix(w)
+            data, rows, indptr, size = s.const + s.coef @ w, s.rows, s.indptr, 2 * s.n
         else:
-            data = c["const"] + c["coef"] @ w
-            A = sp.csc_matrix((data, c["rows"], c["indptr"]), shape=(s.n, s.n))
-        if s._perm is None:
-            self.lu = _splu(A)
-            s._perm = np.argsort(self.lu.perm_c)
-            self.perm = None
-        else:
-            self.perm = s._perm
-            self.lu = _splu(A, self.perm)
+            data, rows, indptr, size = (c["const"] + c["coef"] @ w, c["rows"], c["indptr"],
+                                        s.n)
+        if s._ordering is None:
+            # the ordering, once per system, from a first factorisation; every solve then
+            # takes the same path, so results do not depend on what was solved before
+            perm = np.argsort(_splu(sp.csc_matrix((data, rows, indptr),
+                                                  shape=(size, size))).perm_c)
+            tag = sp.csc_matrix((np.arange(1.0, len(data) + 1), rows, indptr),
+                                shape=(size, size))[perm][:, perm].tocsc()
+            tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
+            s._ordering = (perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr)
+        self.perm, gather, rows_p, indptr_p = s._ordering
+        A = sp.csc_matrix((data[gather], rows_p, indptr_p), shape=(size, size))
+        self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                            options={"SymmetricMode": True})
 
     def _solve(self, b, trans="N"):
-        if self.perm is None:
-            return self.lu.solve(b, trans=trans)
         y = self.lu.solve(b[self.perm], trans=trans)
         out = np.empty_like(y)
         out[self.perm] = y

@@ -181,3 +181,15 @@ def test_cuda_theta_comes_back_on_cuda():
     assert V.is_cuda
     V.sum().backward()
     assert emb.theta.grad.is_cuda
+
+
+@pytest.mark.parametrize("name", ["442", "4*2"])
+def test_solves_do_not_depend_on_history(name):
+    """Bitwise the same numbers from a fresh system and one that has solved before
+    (exact resume relies on it)."""
+    mesh = ek.make_mesh(name, 7)
+    w1, w2 = (np.random.default_rng(s).uniform(0.05, 0.95, mesh.n_edges) for s in (1, 2))
+    warm = ek.TutteSystem(mesh, name)
+    warm.solve(w1)
+    warm.solve(w1)
+    np.testing.assert_array_equal(warm.solve(w2), ek.TutteSystem(mesh, name).solve(w2))
