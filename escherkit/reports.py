@@ -78,15 +78,14 @@ def run_profile(profile: str, only: list[str] | None = None, out_dir: Path = REP
 HEADLINE = "HEADLINE:"
 
 
-def _first_image(nb) -> bytes | None:
+def _main_image(nb) -> bytes | None:
+    """The notebook's largest PNG output (the richest picture, e.g. a gallery)."""
     import base64
 
-    for cell in nb.cells:
-        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
-            data = out.get("data", {})
-            if "image/png" in data:
-                return base64.b64decode(data["image/png"])
-    return None
+    pngs = [base64.b64decode(out["data"]["image/png"]) for cell in nb.cells
+            if cell.cell_type == "code" for out in cell.get("outputs", [])
+            if "image/png" in out.get("data", {})]
+    return max(pngs, key=len) if pngs else None
 
 
 def _headline(nb) -> dict | None:
@@ -146,7 +145,7 @@ def write_index(out_dir: Path = REPORTS) -> Path:
     """Write ``out_dir/README.md``: a section per executed notebook in ``out_dir``.
 
     Each section links the ``.ipynb`` (and ``.html`` when present), shows the notebook's
-    first image output (saved as ``figures/<stem>.png``, at most 800 px wide) and its
+    largest image output (saved as ``figures/<stem>.png``, at most 800 px wide) and its
     headline numbers: the JSON of the last line ``HEADLINE: {...}`` it printed.
     """
     import nbformat
@@ -169,7 +168,7 @@ def write_index(out_dir: Path = REPORTS) -> Path:
         if nb_path.with_suffix(".html").exists():
             links.append(f"[html]({nb_path.with_suffix('.html').name})")
         lines += [" · ".join(links), ""]
-        png = _first_image(nb)
+        png = _main_image(nb)
         if png is not None:
             fig = out_dir / "figures" / f"{nb_path.stem}.png"
             _save_figure(png, fig)
