@@ -138,7 +138,7 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     copy moved on purpose); by default enough rings are used to cover the window, a
     box of the size of one lattice cell around the tile.
     """
-    from .embedding import TutteSystem
+    from .embedding import tutte_system
 
     group = get_group(group)
     V = _as_numpy(V)
@@ -146,7 +146,7 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
         raise ValueError(f"V must have {mesh.n_vertices} rows for this mesh, got {V.shape[0]}")
     areas = signed_areas(V, mesh.faces)
     flipped = int(np.sum(areas <= 0))
-    residual = TutteSystem(mesh, group).boundary_residual(V)
+    residual = tutte_system(mesh, group).boundary_residual(V)
     P = outline(mesh, V)
     poly = Polygon(P)
     simple = bool(poly.is_valid and abs(poly.area - areas.sum()) < 1e-9 * max(1.0, poly.area))

@@ -11,6 +11,7 @@ factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -409,6 +410,19 @@ class Factorization:
         return -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]]))).real
 
 
+_SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def tutte_system(mesh: TileMesh, group: GroupSpec | str) -> TutteSystem:
+    """The system of ``mesh`` and ``group``, assembled once and shared (by
+    :class:`OrbifoldTutte` and :func:`~escherkit.check_tile`) while the mesh lives."""
+    group = get_group(group)
+    per_mesh = _SYSTEMS.setdefault(mesh, {})
+    if group.name not in per_mesh:
+        per_mesh[group.name] = TutteSystem(mesh, group)
+    return per_mesh[group.name]
+
+
 class _TutteSolve(torch.autograd.Function):
     """x = A(w)^{-1} b with the adjoint backward; one factorisation per forward."""
 
@@ -472,7 +486,7 @@ class OrbifoldTutte(torch.nn.Module):
             raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
                              f"{group.name!r}")
         self.mesh, self.group = mesh, group
-        self.system = TutteSystem(mesh, group)
+        self.system = tutte_system(mesh, group)
         if laplacian == "auto":
             laplacian = "symmetric" if len(self.system.roles.gauge) else "directed"
         self.laplacian = laplacian

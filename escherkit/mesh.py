@@ -154,7 +154,7 @@ def _orient_ccw(V, F):
     return F
 
 
-def _directed_edges(F: np.ndarray, n: int) -> np.ndarray:
+def _directed_edges(F: np.ndarray) -> np.ndarray:
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.concatenate([e, e[:, ::-1]])
     e = np.unique(e, axis=0)
@@ -219,4 +219,4 @@ def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
     ext = float(np.max(hi - lo))
     uv = (V - (lo + hi) / 2) / ext + 0.5
     return TileMesh(vertices=V, faces=F, uv=uv, sides=sides, corners=corners,
-                    edges=_directed_edges(F, len(V)), group=group.name, resolution=k + 1)
+                    edges=_directed_edges(F), group=group.name, resolution=k + 1)
