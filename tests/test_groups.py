@@ -54,12 +54,9 @@ def test_cell_isometries_form_a_group_modulo_lattice(group_name):
     g = ek.get_group(group_name)
     cells = g.cell_isometries
     L = g.lattice
-    keys = {tuple(np.round(c[:, :2].ravel(), 6)) for c in cells}
     for a in cells:
         for b in cells:
             ab = iso.compose(a, b)
-            assert tuple(np.round(ab[:, :2].ravel(), 6) + 0.0) in keys | {
-                tuple(np.round(c[:, :2].ravel(), 6) + 0.0) for c in cells}
             found = False
             for c in cells:
                 if np.allclose(ab[:, :2], c[:, :2], atol=1e-9):
