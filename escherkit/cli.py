@@ -65,8 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render-tiling", help="draw the tiling of a finished run again")
     r.add_argument("run_dir", help="a run folder written by generate or escherize")
     r.add_argument("--size", type=int, default=2048, help="pixels (default: %(default)s)")
-    r.add_argument("--colouring", default="orientation",
-                   choices=["orientation", "random", "none"])
+    r.add_argument("--colouring", default="proper",
+                   choices=["proper", "orientation", "random", "none"],
+                   help="proper: neighbours differ, as few colours as the tiling allows "
+                        "(default: %(default)s)")
     r.add_argument("--out", help="PNG path (default: RUN_DIR/tiling_<size>.png)")
 
     sub.add_parser("groups", help="list the wallpaper groups")

@@ -26,8 +26,8 @@ from .groups import GroupSpec, get_group
 from .mesh import TileMesh
 from .tiling import (
     INK,
-    PALETTE,
     TileImage,
+    colour_copies,
     copy_colours,
     orientation_classes,
     shown_maps,
@@ -120,8 +120,8 @@ def _tile_picture(tile_png, V: np.ndarray, tile_extent):
 
 
 def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=None,
-                    phi: float = 0.0, rings: int = 2, colouring: str = "orientation",
-                    palette=PALETTE, seed: int = 0, width_mm: float = 200.0,
+                    phi: float = 0.0, rings: int = 2, colouring: str = "proper",
+                    palette=None, seed: int = 0, width_mm: float = 200.0,
                     stroke_mm: float = 0.3, tile_extent=None, margin_mm: float = 2.0) -> Path:
     """Write the tiling as vector outlines, one ``<path>`` per copy (for cutters, prints).
 
@@ -145,8 +145,12 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
         Global rotation in radians.
     rings : int
         Rings of lattice cells of copies (:func:`escherkit.tile_copies`).
-    colouring : {"orientation", "random", "none"}
-        Fill tints (:func:`escherkit.tiling.copy_colours`); "none": no fill.
+    colouring : {"proper", "orientation", "random", "none"}
+        Fill tints (:func:`escherkit.tiling.copy_colours`; "proper": neighbouring copies
+        differ, :func:`escherkit.tiling.colour_copies`); "none": no fill.  Each
+        ``<path>`` carries the classes ``orientation-<class>`` and ``colour-<index>``.
+    palette : sequence of colours, optional
+        By default the Escher palette of the colouring (see ``copy_colours``).
     width_mm, stroke_mm, margin_mm : float
         Page width, outline width and empty border, in millimetres.
 
@@ -159,9 +163,12 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
     if not (width_mm > 0 and stroke_mm >= 0 and margin_mm >= 0):
         raise ValueError(f"width_mm > 0, stroke_mm >= 0, margin_mm >= 0 expected, got "
                          f"{width_mm}, {stroke_mm}, {margin_mm}")
-    maps = shown_maps(tile_copies(group, V, rings), phi)
-    tints = copy_colours(maps, colouring, palette, seed)
+    canonical = tile_copies(group, V, rings)
+    maps = shown_maps(canonical, phi)
+    tints = copy_colours(canonical, colouring, palette, seed, group=group)
     labels = orientation_classes(maps)
+    colours = colour_copies(group, V, canonical, "proper" if colouring == "proper" else
+                            "orientation" if colouring == "orientation" else "none")
     P = V[mesh.boundary_loop]
     polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
     lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
@@ -209,7 +216,8 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
             fill = f'fill="{to_hex(tints[i])}" style="mix-blend-mode:multiply"'
         else:
             fill = f'fill="{to_hex(tints[i])}"'
-        out.append(f'<path id="outline-{i}" class="copy orientation-{labels[i]}" {fill} '
+        out.append(f'<path id="outline-{i}" class="copy orientation-{labels[i]} '
+                   f'colour-{colours[i]}" {fill} '
                    f'd="{_path_d(Qp)}"/>')
     out.append("</g>")
     out.append("</svg>")
@@ -395,7 +403,9 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
     -------
     list of pyvista.PolyData
         ``field_data["orientation"]`` holds each piece's orientation class
-        (:func:`escherkit.tiling.orientation_classes`), ``field_data["copy"]`` its (2, 3)
+        (:func:`escherkit.tiling.orientation_classes`), ``field_data["colour"]`` its
+        colour in the proper colouring (:func:`escherkit.colour_copies`: pieces that touch
+        along a side differ), ``field_data["copy"]`` its (2, 3)
         map as shown, ``R(phi) [A | t]``, in the tile's units.
     """
     group = get_group(group)
@@ -414,8 +424,9 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
     dist = np.linalg.norm(maps[:, :, :2] @ c + maps[:, :, 2] - c, axis=1)
     order = np.argsort(dist, kind="stable")[:n_pieces]
     labels = orientation_classes(maps)[order]
+    colours = colour_copies(group, V, tile_copies(group, V, rings), "proper")[order]
     pieces = []
-    for g, label in zip(maps[order], labels):
+    for g, label, colour in zip(maps[order], labels, colours):
         A, t = g[:, :2], g[:, 2]
         # x_mm = s (v - o)  ->  s (A v + t - o) = A x_mm + s (A o + t - o)
         shift = scale * (A @ origin + t - origin)
@@ -425,6 +436,7 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
         if np.linalg.det(A) < 0:  # a reflection turns the surface inside out
             piece = piece.flip_faces()
         piece.field_data["orientation"] = np.array([label])
+        piece.field_data["colour"] = np.array([colour])
         piece.field_data["copy"] = g
         pieces.append(piece)
     return pieces

@@ -1,4 +1,4 @@
-"""Pictures of the tiling: copies of the textured tile, coloured by orientation as in Escher.
+"""Pictures of the tiling: copies of the textured tile, coloured as in Escher's prints.
 
 Frames: the tile ``V`` lives in the group's canonical frame (y up).  The optimisation's
 global rotation ``phi`` is applied to the whole tiling, so copy ``k`` as shown is
@@ -49,7 +49,7 @@ INK = "#26242b"
 #: Paper behind the tiling where no copy covers the picture.
 PAPER = "#f7f4ee"
 
-COLOURINGS = ("orientation", "random", "none")
+COLOURINGS = ("proper", "orientation", "random", "none")
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -127,22 +127,40 @@ def orientation_classes(maps, decimals: int = 6) -> np.ndarray:
     return np.array([seen.setdefault(k, len(seen)) for k in keys], dtype=np.int64)
 
 
-def copy_colours(maps, colouring: str = "orientation", palette=PALETTE,
-                 seed: int = 0) -> np.ndarray:
+def copy_colours(maps, colouring: str = "proper", palette=None, seed: int = 0,
+                 group: GroupSpec | str | None = None) -> np.ndarray:
     """(K, 3) float64 RGB tint per copy.
 
-    ``"orientation"``: palette colour of the copy's orientation class; ``"random"``: a
-    palette colour drawn per copy (``numpy`` generator seeded with ``seed``), never the
-    colour of the previous copy; ``"none"``: white.
+    ``"proper"``: neighbouring copies (sharing a side) get different palette colours, the
+    fewest a periodic colouring needs (:func:`colour_copies`; needs ``group``, and
+    ``maps`` in the canonical frame); ``"orientation"``: palette colour of the copy's
+    orientation class; ``"random"``: a palette colour drawn per copy (``numpy``
+    generator seeded with ``seed``), never the colour of the previous copy; ``"none"``:
+    white.  ``palette=None``: :data:`ESCHER_PALETTES` for the proper colouring's number of
+    colours (up to 4), :data:`PALETTE` otherwise.
     """
     if colouring not in COLOURINGS:
         raise ValueError(f"colouring: expected one of {COLOURINGS}, got {colouring!r}")
     K = len(maps)
     if colouring == "none":
         return np.ones((K, 3))
-    pal = np.stack([_rgb(c) for c in palette])
-    if len(pal) == 0:
+    if colouring == "proper":
+        if group is None:
+            raise ValueError("group: expected the wallpaper group for colouring='proper', "
+                             "got None")
+        idx = colour_copies(group, None, maps, "proper")
+        if palette is None:
+            palette = ESCHER_PALETTES.get(int(idx.max()) + 1 if K else 1, PALETTE)
+    colours = list(PALETTE if palette is None else palette)
+    if not colours:
         raise ValueError("palette: expected at least one colour, got none")
+    pal = np.stack([_rgb(c) for c in colours])
+    if colouring == "proper":
+        if len(pal) <= int(idx.max(initial=0)):
+            raise ValueError(f"palette: expected at least {int(idx.max()) + 1} colours for "
+                             f"the proper colouring of group {get_group(group).name}, got "
+                             f"{len(pal)}")
+        return pal[idx]
     if colouring == "orientation":
         return pal[orientation_classes(maps) % len(pal)]
     rng = np.random.default_rng(seed)
@@ -152,6 +170,281 @@ def copy_colours(maps, colouring: str = "orientation", palette=PALETTE,
             if idx[k] == idx[k - 1]:
                 idx[k] = (idx[k] + 1 + rng.integers(0, len(pal) - 1)) % len(pal)
     return pal[idx]
+
+
+# ------------------------------------------------------------------ proper colourings
+#: Escher-like palettes for proper colourings, by number of colours (sRGB hex): light,
+#: warm against cool, so that the tile's drawing stays readable under the tint.
+ESCHER_PALETTES = {
+    1: ("#e9a98b",),
+    2: ("#e9a98b", "#8fb8d6"),                        # terracotta, slate blue
+    3: ("#e9a98b", "#8fb8d6", "#f2cf86"),             # + ochre
+    4: ("#e9a98b", "#8fb8d6", "#f2cf86", "#b9d39a"),  # + sage
+}
+
+SCHEMES = ("proper", "orientation", "none")
+
+
+@dataclass(frozen=True)
+class PeriodicColouring:
+    """A proper colouring of a group's tiling that repeats under a sublattice.
+
+    Copy ``T(n @ lattice) o c_i`` (``c_i = group.cell_isometries[i]``, ``n`` integer) has
+    colour ``table[i, r]`` where ``r`` is the class of ``n`` modulo the sublattice
+    spanned by the rows of ``basis`` (integer coordinates in ``group.lattice``).
+
+    Attributes
+    ----------
+    n_colours : int
+        The fewest colours of a proper colouring periodic under any sublattice of index
+        up to ``max_index`` (at least 2: every copy has neighbours).
+    basis : (2, 2) int ndarray
+        Rows: the sublattice in lattice coordinates, lower triangular (Hermite normal
+        form ``[[a, 0], [b, d]]``, ``0 <= b < a``); its index is ``a * d``.
+    periods : (2, 2) float64 ndarray
+        Rows: the same sublattice as translation vectors, ``basis @ group.lattice``.
+    table : (c, a * d) int ndarray
+        Colour of each copy of the quotient (``c = copies_per_cell``); copy 0 residue 0
+        (the tile itself) has colour 0.
+    max_index : int
+        Largest sublattice index searched.
+    """
+
+    n_colours: int
+    basis: np.ndarray
+    periods: np.ndarray
+    table: np.ndarray
+    max_index: int
+
+    @property
+    def index(self) -> int:
+        return int(self.basis[0, 0] * self.basis[1, 1])
+
+    def residue(self, n) -> np.ndarray:
+        """(..., ) column of ``table`` of integer lattice coordinates ``n`` (..., 2)."""
+        n = np.asarray(n, dtype=np.int64)
+        (a, _), (b, d) = self.basis
+        k = np.floor_divide(n[..., 1], d)
+        n1, n2 = np.mod(n[..., 0] - k * b, a), n[..., 1] - k * d
+        return n2 * a + n1
+
+
+def _linear_parts(group: GroupSpec) -> np.ndarray:
+    return np.asarray(group.cell_isometries, dtype=np.float64)[:, :, :2]
+
+
+def _identify(group: GroupSpec, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Copies ``maps`` (K, 2, 3) as group elements ``T(n @ lattice) o c_i``: (i (K,), n (K, 2)).
+
+    The linear part picks ``i`` (one cell isometry per point-group element); the rest of
+    the translation must be an integer combination of the lattice rows.
+    """
+    cells = np.asarray(group.cell_isometries, dtype=np.float64)
+    L = np.asarray(group.lattice, dtype=np.float64)
+    scale = max(1.0, float(np.abs(L).max()))
+    diff = np.abs(maps[:, None, :, :2] - cells[None, :, :, :2]).max(axis=(2, 3))
+    i = diff.argmin(axis=1)
+    if len(maps) and diff[np.arange(len(maps)), i].max() > 1e-6:
+        k = int(np.argmax(diff[np.arange(len(maps)), i]))
+        raise ValueError(f"maps: expected copies of group {group.name} in its canonical frame "
+                         f"(escherkit.tile_copies, before any rotation phi), got copy {k} "
+                         f"whose linear part {maps[k, :, :2].round(4).tolist()} is no "
+                         "element of the group's point group")
+    t = maps[:, :, 2] - cells[i, :, 2]
+    coeff = np.linalg.solve(L.T, t.T).T
+    n = np.round(coeff)
+    if len(maps) and np.abs(coeff - n).max() > 1e-6 * scale:
+        k = int(np.argmax(np.abs(coeff - n).max(axis=1)))
+        raise ValueError(f"maps: expected copies of group {group.name} (escherkit.tile_copies,"
+                         f" before any rotation phi), got copy {k} whose translation is "
+                         f"{coeff[k].round(4).tolist()} lattice vectors, not an integer number")
+    return i, n.astype(np.int64)
+
+
+def _cell_moves(group: GroupSpec) -> list[list[tuple[int, np.ndarray]]]:
+    """``moves[i]``: for each generator ``h`` (a side pairing, its inverse, a mirror), the
+    neighbour ``c_i o h = T(m @ lattice) o c_j`` of copy ``c_i`` as ``(j, m)``."""
+    cells = np.asarray(group.cell_isometries, dtype=np.float64)
+    gens = [np.asarray(h, dtype=np.float64) for h in group.generators()]
+    out = []
+    for c in cells:
+        prods = np.stack([np.c_[c[:, :2] @ h[:, :2], c[:, :2] @ h[:, 2] + c[:, 2]]
+                          for h in gens])
+        js, ms = _identify(group, prods)
+        out.append(list(zip(js.tolist(), ms)))
+    return out
+
+
+def _hnf_sublattices(index: int):
+    """Every sublattice of Z^2 of ``index`` once, as its basis ``[[a, 0], [b, d]]``."""
+    for a in range(1, index + 1):
+        if index % a == 0:
+            d = index // a
+            for b in range(a):
+                yield np.array([[a, 0], [b, d]], dtype=np.int64)
+
+
+def _k_colouring(adj: list[list[int]], k: int) -> list[int] | None:
+    """A proper colouring with colours ``0..k-1`` of the graph ``adj`` (node 0 gets 0), or
+    None if there is none: backtracking in DSatur order (the most constrained node first,
+    ties by lowest index), a new colour only one above those used (no symmetric repeats).
+    Deterministic."""
+    n = len(adj)
+    colour = [-1] * n
+    seen = [[0] * k for _ in range(n)]  # seen[v][c]: neighbours of v coloured c
+
+    def assign(v, c, sign):
+        for u in adj[v]:
+            seen[u][c] += sign
+
+    def pick():
+        best, key = -1, None
+        for v in range(n):
+            if colour[v] < 0:
+                sat = sum(1 for c in range(k) if seen[v][c])
+                kv = (sat, len(adj[v]), -v)
+                if key is None or kv > key:
+                    best, key = v, kv
+        return best
+
+    def solve(done, used):
+        if done == n:
+            return True
+        v = 0 if done == 0 else pick()
+        for c in range(min(k, used + 1)):
+            if not seen[v][c]:
+                colour[v] = c
+                assign(v, c, 1)
+                if solve(done + 1, max(used, c + 1)):
+                    return True
+                assign(v, c, -1)
+                colour[v] = -1
+        return False
+
+    return colour if solve(0, 0) else None
+
+
+_PROPER_CACHE: dict = {}
+
+
+def proper_colouring(group: GroupSpec | str, max_index: int = 6) -> PeriodicColouring:
+    """The periodic proper colouring of ``group``'s tiling with the fewest colours.
+
+    Copies are neighbours when they share a side: copy ``g`` and ``g o h`` for every
+    generator ``h`` of :meth:`GroupSpec.generators` (a side pairing maps a side of the
+    tile onto its twin, a mirror reflects the tile across a side), so the adjacency is
+    exact and holds for every tile of the group, whatever its shape.  A colouring that
+    repeats under a sublattice ``S`` of the translations is a colouring of the finite
+    quotient graph (copies modulo ``S``); for every sublattice of index 1 .. ``max_index``
+    (Hermite normal forms) the least number of colours of that graph is found by exact
+    backtracking.  The fewest colours win, then the smaller index, then the first basis.
+
+    Returns
+    -------
+    PeriodicColouring
+    """
+    group = get_group(group)
+    if not isinstance(max_index, (int, np.integer)) or max_index < 1:
+        raise ValueError(f"max_index: expected a positive int, got {max_index!r}")
+    key = (group.name, int(max_index), np.round(group.lattice, 9).tobytes(),
+           np.round(group.cell_isometries, 9).tobytes(),
+           np.round(np.stack(group.generators()), 9).tobytes())
+    if key in _PROPER_CACHE:
+        return _PROPER_CACHE[key]
+    moves = _cell_moves(group)
+    c = len(moves)
+    best = None  # (n_colours, basis, table)
+    lower = 2  # every copy has a neighbour
+    for index in range(1, max_index + 1):
+        if best is not None and best[0] <= lower:
+            break
+        for basis in _hnf_sublattices(index):
+            res = PeriodicColouring(0, basis, basis @ group.lattice, np.zeros((c, index)),
+                                    max_index)
+            adj = [set() for _ in range(c * index)]
+            loop = False
+            for i in range(c):
+                for r in range(index):
+                    a = basis[0, 0]
+                    n = np.array([r % a, r // a])
+                    u = i * index + r
+                    for j, m in moves[i]:
+                        v = j * index + int(res.residue(n + m))
+                        if u == v:
+                            loop = True
+                        adj[u].add(v)
+                        adj[v].add(u)
+            if loop:
+                continue
+            adj = [sorted(s) for s in adj]
+            top = c * index if best is None else best[0] - 1
+            for k in range(2, top + 1):
+                col = _k_colouring(adj, k)
+                if col is not None:
+                    best = (k, basis, np.array(col, dtype=np.int64).reshape(c, index))
+                    break
+            if best is not None and best[0] <= lower:
+                break
+        # a proper 2-colouring exists iff the tiling's graph is bipartite, and then the
+        # parity of the word length is one, periodic under a sublattice of index <= 2:
+        # from index 2 on, 3 colours cannot be beaten
+        if index >= 2:
+            lower = 3
+    if best is None:
+        raise ValueError(f"group {group.name}: no proper colouring periodic under a "
+                         f"sublattice of index <= {max_index}; expected a larger max_index")
+    k, basis, table = best
+    out = PeriodicColouring(k, basis, (basis @ group.lattice).astype(np.float64), table,
+                            int(max_index))
+    _PROPER_CACHE[key] = out
+    return out
+
+
+def colour_copies(group: GroupSpec | str, V, maps, scheme: str = "proper",
+                  max_index: int = 6) -> np.ndarray:
+    """One colour index per copy of the tile.
+
+    Parameters
+    ----------
+    group : GroupSpec or str
+    V : (n, 2) array or tensor, or None
+        The tile.  The schemes depend only on which group element each copy is (the
+        adjacency of copies comes from the side pairings, exact for every tile of the
+        group), so ``V`` is only checked; pass the tile ``maps`` were made for.
+    maps : (K, 2, 3) array or tensor
+        The copies ``[A_k | t_k]`` in the group's canonical frame, from
+        :func:`escherkit.tile_copies` (before the rotation ``phi``).
+    scheme : {"proper", "orientation", "none"}
+        ``"proper"``: no two copies that share a side (a boundary segment of positive
+        length) get the same colour, with the fewest colours of a colouring that repeats
+        under a sublattice of translations (:func:`proper_colouring`), like Escher's;
+        ``"orientation"``: copies a pure translation apart share a colour
+        (:func:`orientation_classes`); ``"none"``: all 0.
+    max_index : int
+        For ``"proper"``: largest sublattice index searched.
+
+    Returns
+    -------
+    (K,) int64 ndarray
+        Colours ``0 .. c-1``; the tile itself (the identity, first in ``maps``) gets 0.
+    """
+    group = get_group(group)
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme: expected one of {SCHEMES}, got {scheme!r}")
+    if V is not None:
+        V = np.asarray(V.detach().cpu() if hasattr(V, "detach") else V, dtype=np.float64)
+        if V.ndim != 2 or V.shape[1] != 2 or not np.all(np.isfinite(V)):
+            raise ValueError(f"V: expected a finite (n, 2) array, got shape {V.shape}")
+    maps = np.asarray(maps.detach().cpu() if hasattr(maps, "detach") else maps, np.float64)
+    if maps.ndim != 3 or maps.shape[1:] != (2, 3):
+        raise ValueError(f"maps: expected shape (K, 2, 3), got {maps.shape}")
+    if scheme == "none":
+        return np.zeros(len(maps), dtype=np.int64)
+    if scheme == "orientation":
+        return orientation_classes(maps)
+    pc = proper_colouring(group, max_index)
+    i, n = _identify(group, maps)
+    return pc.table[i, pc.residue(n)].astype(np.int64)
 
 
 # ----------------------------------------------------------------------------- window
@@ -316,8 +609,8 @@ def _outline_distance(P: np.ndarray, h: int, w: int, band: float) -> torch.Tenso
 
 # ------------------------------------------------------------------------ tiling image
 def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float = 0.0,
-                 size=2048, rings: int | None = None, colouring: str = "orientation",
-                 outline: bool = True, palette=PALETTE, seed: int = 0, extent=None,
+                 size=2048, rings: int | None = None, colouring: str = "proper",
+                 outline: bool = True, palette=None, seed: int = 0, extent=None,
                  outline_width: float | None = None, outline_colour=INK,
                  background=PAPER, dtype: str = "float32") -> np.ndarray:
     """A picture of many copies of the textured tile, as in Escher's prints.
@@ -344,15 +637,18 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     rings : int, optional
         Rings of lattice cells of copies (see :func:`escherkit.tile_copies`); by default
         just enough to cover the window.
-    colouring : {"orientation", "random", "none"}
-        Tint per copy: by orientation class (:func:`orientation_classes`), a random
-        palette colour, or none (the texture as it is).  A tint multiplies the texture's
+    colouring : {"proper", "orientation", "random", "none"}
+        Tint per copy: neighbours in different colours, as few as the tiling allows, the
+        pattern repeating (:func:`colour_copies`); by orientation class
+        (:func:`orientation_classes`); a random palette colour; or none (the texture as
+        it is).  A tint multiplies the texture's
         luminance, so the drawing stays visible and white becomes the tint.
     outline : bool
         Draw the copies' outlines (antialiased, ``outline_width`` pixels wide, default
         ``max(1.5, min(H, W) / 500)``).
-    palette : sequence of colours
-        Matplotlib colours (hex strings, names or RGB triples in [0, 1]).
+    palette : sequence of colours, optional
+        Matplotlib colours (hex strings, names or RGB triples in [0, 1]); by default
+        :data:`ESCHER_PALETTES` for ``"proper"``, :data:`PALETTE` otherwise.
     seed : int
         For ``colouring="random"``.
     extent : (xmin, xmax, ymin, ymax), optional
@@ -386,8 +682,9 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     ppu = min(W / (xmax - xmin), H / (ymax - ymin))
     if rings is None:
         rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
-    maps = shown_maps(tile_copies(group, V, rings), phi)
-    tints = copy_colours(maps, colouring, palette, seed)
+    canonical = tile_copies(group, V, rings)
+    maps = shown_maps(canonical, phi)
+    tints = copy_colours(canonical, colouring, palette, seed, group=group)
     # 2. the tile once
     width = max(1.5, min(H, W) / 500) if outline_width is None else float(outline_width)
     tile = render_tile_image(mesh, V, tex, ppu, pad=int(math.ceil(width)) + 3,
@@ -524,9 +821,9 @@ def _side_arrow(ax, Q: np.ndarray, colour):
 
 
 def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int = 2,
-                colouring: str = "orientation", phi: float = 0.0, palette=PALETTE,
+                colouring: str = "proper", phi: float = 0.0, palette=None,
                 seed: int = 0, linewidth: float = 0.6):
-    """Draw the outlines of the tiling's copies, filled by orientation (vector graphics).
+    """Draw the outlines of the tiling's copies, filled in colours (vector graphics).
 
     Parameters
     ----------
@@ -537,8 +834,9 @@ def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int =
         The tile; the mesh's rest positions when left out.
     rings : int
         Rings of lattice cells (:func:`escherkit.tile_copies`).
-    colouring : {"orientation", "random", "none"}
-        Fill colours (see :func:`copy_colours`); "none" leaves the copies white.
+    colouring : {"proper", "orientation", "random", "none"}
+        Fill colours (see :func:`copy_colours`; "proper": neighbours differ); "none"
+        leaves the copies white.
     phi : float
         Global rotation in radians.
     linewidth : float
@@ -552,10 +850,11 @@ def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int =
 
     group = get_group(group)
     V = vertices_array(mesh, V)
-    maps = shown_maps(tile_copies(group, V, rings), phi)
+    canonical = tile_copies(group, V, rings)
+    maps = shown_maps(canonical, phi)
     P = V[mesh.boundary_loop]
     polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
-    fills = copy_colours(maps, colouring, palette, seed)
+    fills = copy_colours(canonical, colouring, palette, seed, group=group)
     widths = np.full(len(polys), linewidth)
     widths[0] = 2 * linewidth
     coll = PolyCollection(polys, facecolors=fills, edgecolors=INK, linewidths=widths)
