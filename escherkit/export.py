@@ -230,6 +230,9 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
 def save_obj(path, mesh: TileMesh, V, texture=None) -> Path:
     """Write the tile as a textured OBJ (z = 0), with an .mtl and PNG beside it.
 
+    Vertex ``i`` has position ``v``, texture coordinate ``vt`` and normal ``vn`` (+z) of
+    the same index ``i``, so every reader (meshio, trimesh, Blender) gets one point each.
+
     Parameters
     ----------
     path : str or Path
@@ -256,8 +259,9 @@ def save_obj(path, mesh: TileMesh, V, texture=None) -> Path:
         lines += [f"mtllib {path.stem}.mtl", "usemtl tile"]
     lines += [f"v {x:.17g} {y:.17g} 0" for x, y in V]
     lines += [f"vt {u:.9g} {v:.9g}" for u, v in mesh.uv]
-    lines.append("vn 0 0 1")
-    lines += [f"f {a}/{a}/1 {b}/{b}/1 {c}/{c}/1" for a, b, c in mesh.faces + 1]
+    # one normal per vertex (readers such as meshio take normals as point data)
+    lines += ["vn 0 0 1"] * mesh.n_vertices
+    lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in mesh.faces + 1]
     with atomic_open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     return path
@@ -309,18 +313,59 @@ def mm_frame(V, size_mm: float = 50.0) -> tuple[float, np.ndarray]:
     return float(size_mm) / float(np.max(hi - lo)), lo
 
 
+def _inset(outline, d: float):
+    """Bodies (shapely polygons of positive area) of ``outline`` offset inward by ``d``."""
+    from shapely.geometry import MultiPolygon
+
+    inset = outline.buffer(-d, join_style="mitre", mitre_limit=4.0)
+    polys = list(inset.geoms) if isinstance(inset, MultiPolygon) else [inset]
+    return [p for p in polys if not p.is_empty and p.area > 0]
+
+
+def largest_whole_clearance(outline, clearance_mm: float, tol_mm: float = 1e-4):
+    """The inset of ``outline`` (a shapely polygon, mm) that first splits it.
+
+    Returns ``(d, near)``: every inset by less than ``d`` mm is one body, and at ``d``
+    (to ``tol_mm``, ``d <= clearance_mm``) it comes apart at the tile's narrowest neck,
+    ``2 d`` wide, near the point ``near`` (x, y) mm; ``(clearance_mm, None)`` if an inset
+    by ``clearance_mm`` is still one body.  The split is looked for on a grid of insets
+    (so a first split followed by the loss of a small body is not missed) and pinned
+    down by bisection.
+    """
+    if len(_inset(outline, clearance_mm)) <= 1:
+        return float(clearance_mm), None
+    grid = np.linspace(0.0, float(clearance_mm), 33)
+    lo = 0.0
+    for hi in grid[1:]:
+        if len(_inset(outline, hi)) > 1:
+            break
+        lo = hi
+    while hi - lo > tol_mm:
+        mid = 0.5 * (lo + hi)
+        if len(_inset(outline, mid)) > 1:
+            hi = mid
+        else:
+            lo = mid
+    import shapely
+    from shapely.ops import nearest_points
+
+    bodies = sorted(_inset(outline, hi), key=lambda p: -p.area)
+    a, b = nearest_points(bodies[0], shapely.union_all(bodies[1:]))
+    return lo, ((a.x + b.x) / 2, (a.y + b.y) / 2)
+
+
 def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50.0,
-               clearance_mm: float = 0.0):
+               clearance_mm: float = 0.0, on_split: str = "error"):
     """The tile extruded to a closed solid, in millimetres (see :func:`save_stl`).
 
     Returns
     -------
     pyvista.PolyData
-        Triangles with outward normals; ``field_data["scale"]`` and
+        One body: triangles with outward normals; ``field_data["scale"]`` and
         ``field_data["origin"]`` give the mm frame (:func:`mm_frame`).
     """
     import pyvista as pv
-    from shapely.geometry import MultiPolygon, Polygon
+    from shapely.geometry import Polygon
 
     V = vertices_array(mesh, V)
     for name, val, lowest in (("thickness_mm", thickness_mm, "positive"),
@@ -329,6 +374,8 @@ def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50
         ok = val > 0 if lowest == "positive" else val >= 0
         if not (ok and math.isfinite(val)):
             raise ValueError(f"{name}: expected a {lowest} finite number, got {val}")
+    if on_split not in ("error", "largest"):
+        raise ValueError(f"on_split: expected 'error' or 'largest', got {on_split!r}")
     if np.any(signed_areas(V, mesh.faces) <= 0):
         raise ValueError("V: expected a valid tile (all triangles counter-clockwise), got "
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded triangles")
@@ -337,14 +384,24 @@ def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50
     if clearance_mm == 0:
         parts = [_extrude(X, mesh.faces, mesh.boundary_loop, thickness_mm)]
     else:
-        inset = Polygon(X[mesh.boundary_loop]).buffer(-clearance_mm, join_style="mitre",
-                                                     mitre_limit=4.0)
-        polys = list(inset.geoms) if isinstance(inset, MultiPolygon) else [inset]
-        polys = [p for p in polys if not p.is_empty and p.area > 0]
+        outline = Polygon(X[mesh.boundary_loop])
+        polys = sorted(_inset(outline, clearance_mm), key=lambda p: -p.area)
         if not polys:
             raise ValueError(f"clearance_mm: expected an inset that leaves material, got "
                              f"{clearance_mm} mm for a tile {size_mm} mm wide")
-        parts = [_extrude(*_triangulate(p), thickness_mm) for p in polys]
+        if len(polys) > 1 and on_split == "error":
+            d, near = largest_whole_clearance(outline, clearance_mm)
+            lost = sum(p.area for p in polys[1:]) * thickness_mm
+            where = "" if near is None else f" near ({near[0]:.1f}, {near[1]:.1f}) mm"
+            keep = math.floor(d * 1000) / 1000
+            raise ValueError(
+                f"clearance_mm: expected an inset that keeps the tile in one piece, got "
+                f"{clearance_mm} mm, which splits it into {len(polys)} bodies (the smaller "
+                f"ones {lost:.2f} mm^3): the tile's narrowest neck is {2 * d:.3f} mm wide"
+                f"{where}, and the largest clearance that keeps it whole is {keep:.3f} mm. "
+                f"Pass clearance_mm <= {keep:.3f}, a larger size_mm, or "
+                "on_split='largest' to print the largest body only")
+        parts = [_extrude(*_triangulate(polys[0]), thickness_mm)]
     verts, tris, offset = [], [], 0
     for v, t in parts:
         verts.append(v)
@@ -359,7 +416,7 @@ def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50
 
 
 def save_stl(path, mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50.0,
-             clearance_mm: float = 0.0):
+             clearance_mm: float = 0.0, on_split: str = "error"):
     """Write the tile as a printable solid (binary STL, millimetres).
 
     The outline is extruded ``thickness_mm`` high: the mesh's own triangles make the top
@@ -367,6 +424,11 @@ def save_stl(path, mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float 
     outline is first offset inward by that much (shapely ``buffer(-c)``, mitred corners)
     and the inset polygon triangulated (constrained Delaunay), so printed pieces fit
     together with a gap of ``2 * clearance_mm`` (paper, Fig. Fabrication).
+
+    The solid is always one body.  An inset can cut a thin tile apart (where the tile
+    is narrower than ``2 * clearance_mm``); then, by default, nothing is written and a
+    ``ValueError`` names the tile's narrowest neck (its width in mm and where it is) and
+    the largest clearance that keeps the tile whole (:func:`largest_whole_clearance`).
 
     Parameters
     ----------
@@ -378,13 +440,15 @@ def save_stl(path, mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float 
     size_mm : float
         Longer side of the tile's bounding box (before the inset).
     clearance_mm : float
+    on_split : {"error", "largest"}
+        When the inset splits the tile: raise (default), or keep the largest body only.
 
     Returns
     -------
     pyvista.PolyData
         The solid written (:func:`tile_solid`).
     """
-    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm)
+    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm, on_split)
     with atomic_path(path) as tmp:
         solid.save(str(tmp), binary=True)
     return solid
@@ -392,7 +456,8 @@ def save_stl(path, mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float 
 
 def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
                   thickness_mm: float = 3.0, size_mm: float = 50.0,
-                  clearance_mm: float = 0.0, phi: float = 0.0) -> list:
+                  clearance_mm: float = 0.0, phi: float = 0.0,
+                  on_split: str = "error") -> list:
     """The first ``n_pieces`` copies of the printed tile, laid out as in the tiling (mm).
 
     Copies are taken nearest to the tile first (:func:`escherkit.tile_copies`), each the
@@ -412,7 +477,7 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
     V = vertices_array(mesh, V)
     if not isinstance(n_pieces, (int, np.integer)) or n_pieces < 1:
         raise ValueError(f"n_pieces: expected a positive int, got {n_pieces!r}")
-    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm)
+    solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm, on_split)
     scale, origin = mm_frame(V, size_mm)
     c = V.mean(axis=0)
     rings = 1

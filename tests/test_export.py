@@ -110,6 +110,66 @@ def test_stl_clearance_is_the_inset_area(tmp_path, tile):
     assert signed_volume(back) > 0
 
 
+def bodies(surface):
+    """Connected pieces of a triangle surface."""
+    return int(surface.connectivity(extraction_mode="all").point_data["RegionId"].max()) + 1
+
+
+def dumbbell(neck=0.04, at=0.3, res=16):
+    """A tile of ``o`` pinched around x = ``at``: y scaled by ``neck + (1 - neck) s^2``."""
+    g = ek.get_group("o")
+    m = ek.make_mesh(g, res)
+    X = m.vertices
+    s = (X[:, 0] - at) / (1 + abs(at))
+    V = np.c_[X[:, 0], X[:, 1] * (neck + (1 - neck) * s**2)]
+    assert np.all(ek.signed_areas(V, m.faces) > 0)
+    return m, V
+
+
+def test_stl_clearance_that_would_split_a_thin_tile_names_its_neck(tmp_path):
+    m, V = dumbbell()
+    scale, origin = ex.mm_frame(V, 50.0)
+    P = scale * (V[m.boundary_loop] - origin)
+    top = np.where((abs(V[m.boundary_loop, 0] - 0.3) < 0.25) & (P[:, 1] > 25.0), P[:, 1],
+                   np.inf)
+    neck = 2 * top.min() - 50.0  # at x = 0.3, and the bottom mirrors the top
+    near = P[np.argmin(top), 0]
+    c = 0.6 * neck  # more than half the neck: the inset cuts it
+    with pytest.raises(ValueError) as err:
+        ex.save_stl(tmp_path / "t.stl", m, V, 2.0, 50.0, clearance_mm=c)
+    msg = str(err.value)
+    assert f"got {c} mm, which splits it into 2 bodies" in msg
+    width = float(re.search(r"narrowest neck is ([\d.]+) mm wide", msg).group(1))
+    keep = float(re.search(r"largest clearance that keeps it whole is ([\d.]+) mm", msg)
+                 .group(1))
+    x, y = map(float, re.search(r"near \(([\d.]+), ([\d.]+)\) mm", msg).groups())
+    assert width == pytest.approx(neck, rel=0.01) and keep == pytest.approx(neck / 2, rel=0.01)
+    assert abs(x - near) < 2.0 and y == pytest.approx(25.0, abs=0.5)
+    assert "on_split='largest'" in msg and list(tmp_path.iterdir()) == []
+    # the clearance named keeps the tile whole; a bit more splits it
+    back = ex.save_stl(tmp_path / "k.stl", m, V, 2.0, 50.0, clearance_mm=keep)
+    assert bodies(pv.read(tmp_path / "k.stl")) == 1 and back.n_open_edges == 0
+    with pytest.raises(ValueError, match="splits it into 2 bodies"):
+        ex.tile_solid(m, V, 2.0, 50.0, clearance_mm=keep + 0.01)
+    # opt-in: the largest body only, still one closed body
+    big = ex.save_stl(tmp_path / "b.stl", m, V, 2.0, 50.0, clearance_mm=c, on_split="largest")
+    parts = Polygon(P).buffer(-c, join_style="mitre", mitre_limit=4.0)
+    assert len(parts.geoms) == 2
+    back = pv.read(tmp_path / "b.stl")
+    assert bodies(back) == 1 and back.n_open_edges == 0
+    assert big.volume == pytest.approx(max(p.area for p in parts.geoms) * 2.0, rel=1e-6)
+    with pytest.raises(ValueError, match="on_split: expected 'error' or 'largest'"):
+        ex.tile_solid(m, V, 2.0, 50.0, clearance_mm=c, on_split="all")
+
+
+@pytest.mark.parametrize("c", [0.0, 0.2, 1.0])
+def test_every_stl_of_a_fat_tile_is_one_body(tmp_path, tile, c):
+    g, m, V = tile
+    ex.save_stl(tmp_path / "t.stl", m, V, 3.0, 50.0, clearance_mm=c)
+    back = pv.read(tmp_path / "t.stl")
+    assert bodies(back) == 1 and back.n_open_edges == 0
+
+
 def test_stl_bad_input(tmp_path, tile):
     g, m, V = tile
     with pytest.raises(ValueError, match="thickness_mm: expected a positive finite number"):
@@ -207,6 +267,22 @@ def test_obj_round_trip(tmp_path, tile):
     assert back.n_cells == len(m.faces)
     assert np.allclose(np.asarray(back.points)[:, :2].min(axis=0), V.numpy().min(axis=0))
     assert leftovers(tmp_path) == []
+
+
+def test_obj_reads_in_meshio_and_trimesh(tmp_path, tile):
+    meshio = pytest.importorskip("meshio")
+    trimesh = pytest.importorskip("trimesh")
+    g, m, V = tile
+    path = ex.save_obj(tmp_path / "tile.obj", m, V, texture=torch.rand(3, 8, 8))
+    a = meshio.read(path)
+    assert a.points.shape == (m.n_vertices, 3)
+    assert np.allclose(a.points[:, :2], V.numpy())
+    faces = np.concatenate([c.data for c in a.cells if c.type == "triangle"])
+    assert np.array_equal(faces, m.faces)
+    b = trimesh.load(path, force="mesh", process=False)
+    assert b.vertices.shape == (m.n_vertices, 3) and b.faces.shape == (len(m.faces), 3)
+    assert np.allclose(b.vertices[b.faces][:, :, :2], V.numpy()[m.faces])
+    assert np.allclose(b.face_normals, [0, 0, 1])  # counter-clockwise faces, normal +z
 
 
 def test_obj_bad_input(tmp_path, tile):
