@@ -323,23 +323,24 @@ def _inset(outline, d: float):
 
 
 def largest_whole_clearance(outline, clearance_mm: float, tol_mm: float = 1e-4):
-    """The inset of ``outline`` (a shapely polygon, mm) that first splits it.
+    """The largest inset of ``outline`` (a shapely polygon, mm) up to ``clearance_mm``
+    that keeps it in one piece.
 
-    Returns ``(d, near)``: every inset by less than ``d`` mm is one body, and at ``d``
-    (to ``tol_mm``, ``d <= clearance_mm``) it comes apart at the tile's narrowest neck,
-    ``2 d`` wide, near the point ``near`` (x, y) mm; ``(clearance_mm, None)`` if an inset
-    by ``clearance_mm`` is still one body.  The split is looked for on a grid of insets
-    (so a first split followed by the loss of a small body is not missed) and pinned
-    down by bisection.
+    Returns ``(d, near)``: every inset by at most ``d`` mm is one body, and a little more
+    (``tol_mm``) cuts the tile apart at its narrowest neck, ``2 d`` mm wide, near the
+    point ``near`` (x, y) mm.  ``(clearance_mm, None)`` when no inset up to
+    ``clearance_mm`` splits it (past the tile's inradius the inset is empty).  The first
+    split is looked for on a grid of 64 insets (so a split followed by the loss of the
+    small body is not missed) and pinned down by bisection.
     """
-    if len(_inset(outline, clearance_mm)) <= 1:
-        return float(clearance_mm), None
-    grid = np.linspace(0.0, float(clearance_mm), 33)
+    clearance_mm = float(clearance_mm)
     lo = 0.0
-    for hi in grid[1:]:
+    for hi in np.linspace(0.0, clearance_mm, 65)[1:]:
         if len(_inset(outline, hi)) > 1:
             break
         lo = hi
+    else:
+        return clearance_mm, None
     while hi - lo > tol_mm:
         mid = 0.5 * (lo + hi)
         if len(_inset(outline, mid)) > 1:

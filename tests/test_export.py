@@ -146,6 +146,9 @@ def test_stl_clearance_that_would_split_a_thin_tile_names_its_neck(tmp_path):
     assert width == pytest.approx(neck, rel=0.01) and keep == pytest.approx(neck / 2, rel=0.01)
     assert abs(x - near) < 2.0 and y == pytest.approx(25.0, abs=0.5)
     assert "on_split='largest'" in msg and list(tmp_path.iterdir()) == []
+    # asked beyond the inradius (the inset is empty there): the first split still counts
+    d, where = ex.largest_whole_clearance(Polygon(P), 30.0)
+    assert d == pytest.approx(keep, abs=2e-3) and abs(where[0] - near) < 2.0
     # the clearance named keeps the tile whole; a bit more splits it
     back = ex.save_stl(tmp_path / "k.stl", m, V, 2.0, 50.0, clearance_mm=keep)
     assert bodies(pv.read(tmp_path / "k.stl")) == 1 and back.n_open_edges == 0
@@ -168,6 +171,9 @@ def test_every_stl_of_a_fat_tile_is_one_body(tmp_path, tile, c):
     ex.save_stl(tmp_path / "t.stl", m, V, 3.0, 50.0, clearance_mm=c)
     back = pv.read(tmp_path / "t.stl")
     assert bodies(back) == 1 and back.n_open_edges == 0
+    scale, origin = ex.mm_frame(V, 50.0)
+    outline = Polygon(scale * (V.numpy()[m.boundary_loop] - origin))
+    assert ex.largest_whole_clearance(outline, 1.0) == (1.0, None)
 
 
 def test_stl_bad_input(tmp_path, tile):
