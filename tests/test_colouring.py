@@ -176,3 +176,23 @@ def test_tiling_picture_default_is_proper():
             assert np.allclose(img[r, col], pal[c], atol=2e-3)
             seen.add(int(c))
     assert seen == {0, 1}
+
+
+@pytest.mark.parametrize("name", ["o", "2222", "xx", "*x", "22*"])
+def test_proper_colouring_of_a_deformed_tiling(name):
+    """A stretched lattice (``group.deformed``, where available): still proper."""
+    if not hasattr(ek.GroupSpec, "deformed"):
+        pytest.skip("GroupSpec.deformed is not in this checkout")
+    import torch
+
+    A = np.diag([1.4, 1 / 1.4])  # a stretch along the mirror / glide axes keeps these groups
+    base = ek.get_group(name)
+    g = base.deformed(A)
+    m = ek.make_mesh(base, 8)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(m, base)(ek.random_theta(m, 1.5, 3)).numpy() @ A.T
+    maps = ek.tile_copies(g, V, rings=2)
+    colours = ek.colour_copies(g, V, maps)
+    pairs = geometric_neighbours(outlines(m, V, maps), 1e-6 * float(np.ptp(V, axis=0).max()))
+    assert len(pairs) > len(maps) and all(colours[a] != colours[b] for a, b in pairs)
+    assert int(colours.max()) + 1 == T.proper_colouring(base).n_colours
