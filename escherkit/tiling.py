@@ -127,7 +127,7 @@ def orientation_classes(maps, decimals: int = 6) -> np.ndarray:
     return np.array([seen.setdefault(k, len(seen)) for k in keys], dtype=np.int64)
 
 
-def copy_colours(maps, colouring: str = "proper", palette=None, seed: int = 0,
+def copy_colours(maps, colouring: str = "orientation", palette=None, seed: int = 0,
                  group: GroupSpec | str | None = None) -> np.ndarray:
     """(K, 3) float64 RGB tint per copy.
 

@@ -148,6 +148,10 @@ def test_bad_inputs_name_expected_and_got():
     shifted[:, 0, 2] += 0.37
     with pytest.raises(ValueError, match="not an integer number"):
         ek.colour_copies(g, V, shifted)
+    with pytest.raises(ValueError, match="index <= 1; expected a larger max_index"):
+        ek.colour_copies("o", None, ek.tile_copies("o"), max_index=1)  # needs index 2
+    with pytest.raises(ValueError, match="group: expected the wallpaper group"):
+        T.copy_colours(maps, "proper")
     with pytest.raises(ValueError, match="palette: expected at least 2 colours"):
         T.copy_colours(maps, "proper", palette=["#ffffff"], group=g)
 
@@ -196,3 +200,19 @@ def test_proper_colouring_of_a_deformed_tiling(name):
     pairs = geometric_neighbours(outlines(m, V, maps), 1e-6 * float(np.ptp(V, axis=0).max()))
     assert len(pairs) > len(maps) and all(colours[a] != colours[b] for a, b in pairs)
     assert int(colours.max()) + 1 == T.proper_colouring(base).n_colours
+
+
+def test_svg_default_fills_follow_the_proper_colouring(tmp_path):
+    import re
+
+    from matplotlib.colors import to_hex
+
+    from escherkit import export as ex
+
+    g, m, V = random_tile("333")
+    path = ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, rings=1)
+    text = path.read_text()
+    found = re.findall(r'class="copy orientation-\d+ colour-(\d+)" fill="(#[0-9a-f]{6})"', text)
+    colours = ek.colour_copies(g, V, ek.tile_copies(g, V, rings=1))
+    assert [int(c) for c, _ in found] == colours.tolist()
+    assert [f for _, f in found] == [to_hex(T._rgb(T.ESCHER_PALETTES[3][c])) for c in colours]
