@@ -190,7 +190,9 @@ def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
     Parameters
     ----------
     group : GroupSpec or str
-        The wallpaper group (orbifold or IUC name).
+        The wallpaper group (orbifold or IUC name).  A deformed group
+        (:meth:`GroupSpec.deformed`) gets the mesh of its canonical base group: meshes
+        always live in the canonical frame.
     resolution : int
         Vertices per side of the basic shape (the paper uses a 40 x 40 grid).  Groups
         that pair the two halves of a side need an odd count; an even request is rounded
@@ -203,7 +205,7 @@ def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
         into equilateral triangles, triangles into similar triangles, hexagons into six
         triangular grids.
     """
-    group = get_group(group)
+    group = get_group(group).base
     k = segments_for(group, resolution)
     V, F = _merge(_pieces(_shape_corners(group.corners), k))
     F = _orient_ccw(V, F).astype(np.int64)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -52,6 +52,11 @@ class GroupSpec:
         How many copies of the tile make up one primitive lattice cell.
     description : str
         One line for people.
+    linear : (2, 2) float64 ndarray
+        The linear map ``A`` this group was deformed by from its canonical form
+        (:meth:`deformed`); the identity for the canonical groups.
+    base : GroupSpec
+        The canonical group (``self`` for the canonical groups).
 
     Which corners are cone points or mirror corners is derived from the corner angles
     (:attr:`cones`, :attr:`mirror_corners`, :func:`~escherkit.groups.orbifold.corner_classes`):
@@ -66,10 +71,75 @@ class GroupSpec:
     mirrors: tuple = ()
     copies_per_cell: int = 1
     description: str = ""
+    linear: np.ndarray = None
+    _base: GroupSpec | None = field(default=None, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "corners", np.asarray(self.corners, dtype=np.float64))
+        A = np.eye(2) if self.linear is None else np.array(self.linear, dtype=np.float64)
+        A.setflags(write=False)
+        object.__setattr__(self, "linear", A)
         self._validate()
+
+    @property
+    def base(self) -> GroupSpec:
+        """The canonical group this one was deformed from (itself if not deformed)."""
+        return self if self._base is None else self._base
+
+    @property
+    def is_deformed(self) -> bool:
+        return self._base is not None
+
+    def deformed(self, A) -> GroupSpec:
+        """The same wallpaper group conjugated by the linear map ``A`` (2,2).
+
+        Corners become ``A c``, every pairing ``g`` becomes ``A g A^-1`` and mirrors stay
+        on the same sides; the lattice becomes ``L A^T`` (rows ``A l``).  ``A`` must keep
+        the group: every conjugated generator must again be an isometry (true for any
+        ``A`` up to similarity for o and 2222, for a stretch along the mirror and glide
+        axes of the rectangular and rhombic groups, and only for similarities otherwise;
+        see :mod:`escherkit.lattice`).  Deforming a deformed group composes the maps:
+        the result has ``linear = A @ self.linear`` and the same :attr:`base`.
+
+        Raises
+        ------
+        ValueError
+            For an ``A`` that is not a finite (2,2) matrix of positive determinant, or
+            one that does not keep the group (the message names the generator).
+        """
+        A = np.asarray(A.detach().cpu().numpy() if hasattr(A, "detach") else A,
+                       dtype=np.float64)
+        if A.shape != (2, 2) or not np.all(np.isfinite(A)):
+            raise ValueError(f"A must be a finite (2, 2) matrix, got shape {A.shape}")
+        det = float(np.linalg.det(A))
+        if det <= 1e-12:
+            raise ValueError(f"A must have a positive determinant (keep orientation), "
+                             f"got det {det:.4g}")
+        Ai = np.linalg.inv(A)
+
+        def conj(g):
+            M = A @ g[:, :2] @ Ai
+            return np.concatenate([M, (A @ g[:, 2])[:, None]], axis=1)
+
+        def check(g, what):
+            M = g[:, :2]
+            err = float(np.max(np.abs(M.T @ M - np.eye(2))))
+            if err > 1e-9:
+                raise ValueError(
+                    f"A = {np.round(A, 6).tolist()} does not keep group {self.name}: "
+                    f"{what} becomes {np.round(M, 6).tolist()}, which is not an isometry "
+                    f"(|M^T M - I| = {err:.2e}); allowed maps: escherkit.lattice")
+
+        pairings = []
+        for p in self.pairings:
+            g = conj(p.g)
+            check(g, f"pairing {p.a}->{p.b}")
+            pairings.append(SidePairing(p.a, p.b, g))
+        for k, r in zip(self.mirrors, self.mirror_reflections()):
+            check(conj(r), f"the mirror of side {k}")
+        return GroupSpec(self.name, self.iuc, self.corners @ A.T, tuple(pairings),
+                         self.mirrors, self.copies_per_cell, self.description,
+                         linear=A @ self.linear, _base=self.base)
 
     # ------------------------------------------------------------------ basics
     @property
@@ -217,4 +287,5 @@ class GroupSpec:
         return self._structure[1]
 
     def __repr__(self) -> str:
-        return f"GroupSpec({self.name!r}, iuc={self.iuc!r}, sides={self.n_sides})"
+        extra = f", linear={np.round(self.linear, 6).tolist()}" if self.is_deformed else ""
+        return f"GroupSpec({self.name!r}, iuc={self.iuc!r}, sides={self.n_sides}{extra})"
