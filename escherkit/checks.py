@@ -134,6 +134,11 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
                tol: float = 1e-9) -> TileReport:
     """Check that positions V (n,2) of ``mesh`` make a valid tile of ``group``.
 
+    ``group`` may be deformed (:meth:`GroupSpec.deformed`, e.g. ``ek.load_run(d).group``)
+    with ``mesh`` made for its canonical base: the boundary conditions are then checked
+    on ``V @ inv(A).T`` against the base group's system (the embedding is
+    affine-covariant) and the overlap and gap on the deformed group's copies of ``V``.
+
     ``maps`` (K,2,3) replaces the copies of :func:`tile_copies` (for experiments, e.g. a
     copy moved on purpose); by default enough rings are used to cover the window, a
     box of the size of one lattice cell around the tile.
@@ -146,7 +151,10 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
         raise ValueError(f"V must have {mesh.n_vertices} rows for this mesh, got {V.shape[0]}")
     areas = signed_areas(V, mesh.faces)
     flipped = int(np.sum(areas <= 0))
-    residual = tutte_system(mesh, group).boundary_residual(V)
+    if mesh.group != group.base.name:
+        raise ValueError(f"mesh was made for group {mesh.group!r}, got group {group.name!r}")
+    canonical = V if not group.is_deformed else V @ np.linalg.inv(group.linear).T
+    residual = tutte_system(mesh, group.base).boundary_residual(canonical)
     P = outline(mesh, V)
     poly = Polygon(P)
     simple = bool(poly.is_valid and abs(poly.area - areas.sum()) < 1e-9 * max(1.0, poly.area))

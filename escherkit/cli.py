@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -30,6 +29,10 @@ def _common(p: argparse.ArgumentParser, steps: int, size: int, batch: int, mesh:
                    help="steps between checkpoints (default: %(default)s)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its checkpoint")
+    p.add_argument("--weight-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   default=[0.05, 0.95],
+                   help="bounds of the Laplacian's edge weights, 0 < LO < HI; HI/LO caps "
+                        "how thin a feature can get (default: %(default)s, the paper's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--split", type=int, default=1, help="k sub-tiles, one prompt each")
     g.add_argument("--internal-symmetry", action="store_true",
                    help="optimise the look of the copies around a cone point together")
+    g.add_argument("--lattice", action="store_true",
+                   help="also optimise the lattice (an area-preserving shear/stretch that "
+                        "keeps the group; the paper keeps it fixed)")
     _common(g, steps=6000, size=512, batch=8, mesh=40)
 
     e = sub.add_parser("escherize", help="target picture or silhouette -> tiling (offline, "
@@ -60,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--target", required=True,
                    help="a PNG (RGBA: alpha is the mask; else non-white is the shape) or a "
                         "shipped target name: bird, fish, lizard")
+    e.add_argument("--fixed-lattice", action="store_true",
+                   help="keep the group's canonical lattice (by default its area-preserving "
+                        "shear/stretch is optimised with the tile)")
     _common(e, steps=400, size=128, batch=1, mesh=24)
 
     r = sub.add_parser("render-tiling", help="draw the tiling of a finished run again")
@@ -84,6 +93,8 @@ def _config_from(args, guidance: dict):
         split=getattr(args, "split", 1),
         internal_symmetry=getattr(args, "internal_symmetry", False),
         augment=guidance["kind"] != "image",
+        lattice=(not args.fixed_lattice) if args.command == "escherize" else args.lattice,
+        weight_range=list(args.weight_range),
     )
 
 
@@ -128,37 +139,20 @@ def _render_tiling(args) -> int:
     import torch
 
     from .export import save_png
-    from .optimize import OptimizeConfig, TileOptimizer
+    from .runs import load_run
     from .tiling import tiling_image
 
-    run = Path(args.run_dir)
-    if not (run / "config.json").exists() or not (run / "params.pt").exists():
-        print(f"error: {run} is not a finished run (expected config.json and params.pt)",
-              file=sys.stderr)
+    try:
+        run = load_run(args.run_dir)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
-    config = OptimizeConfig.from_dict(json.loads((run / "config.json").read_text()))
-    config.device = "cpu"
-    opt = TileOptimizer(config, guidance=[_NoGuidance()])
-    params = torch.load(run / "params.pt", weights_only=False)
-    with torch.no_grad():
-        opt.embedding.theta.copy_(params["theta"])
-        opt.phi.copy_(params["phi"])
-        opt.texture_logits.copy_(params["texture_logits"])
-        V = opt.vertices().numpy()
-        tex = opt.texture()
-    img = tiling_image(opt.mesh, V, tex, opt.group, phi=float(opt.phi.detach()), size=args.size,
-                       colouring=args.colouring)
-    out = Path(args.out) if args.out else run / f"tiling_{args.size}.png"
+    img = tiling_image(run.mesh, run.V, torch.from_numpy(run.texture), run.group, phi=run.phi,
+                       size=args.size, colouring=args.colouring)
+    out = Path(args.out) if args.out else run.run_dir / f"tiling_{args.size}.png"
     save_png(out, img)
     print(f"wrote {out}")
     return 0
-
-
-class _NoGuidance:
-    """Placeholder guidance for redrawing a finished run (never called)."""
-
-    def __call__(self, images, alpha=None):
-        raise RuntimeError("no guidance: this optimiser only redraws a saved run")
 
 
 if __name__ == "__main__":

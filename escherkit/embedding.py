@@ -2,7 +2,8 @@
 
 Vertex positions ``V(theta)`` solve one sparse linear system: the boundary conditions of
 the group (paper, Eq. 1) and the harmonic equations of a Laplacian whose directed edge
-weights are ``w = 0.05 + 0.9 * sigmoid(theta)`` (Eq. 2).  Unknowns are interleaved,
+weights are ``w = 0.05 + 0.9 * sigmoid(theta)`` (Eq. 2; the range (0.05, 0.95) is a
+parameter, ``weight_range``).  Unknowns are interleaved,
 ``x = [x_0, y_0, x_1, y_1, ...]``.  The system matrix is ``A(w) = A_0 + sum_e w_e A_e``;
 its non-zero pattern is fixed, so assembling it is one sparse mat-vec.  The forward pass
 factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
@@ -25,20 +26,44 @@ from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
+#: The paper's weight range (0.05, 0.95): weights of one vertex differ by at most 19x.
+WEIGHT_RANGE = (0.05, 0.95)
 
 
-def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
-    """Edge weights ``0.05 + 0.9 * sigmoid(theta)`` in (0.05, 0.95)."""
-    return W_MIN + W_SPAN * torch.sigmoid(theta)
+def weight_range_bounds(weight_range=WEIGHT_RANGE) -> tuple[float, float]:
+    """``(lo, span)`` of a weight range ``(lo, hi)``, ``0 < lo < hi`` (validated).
+
+    The paper's range gives exactly ``(0.05, 0.9)`` (not ``0.95 - 0.05``), so that the
+    default weights are bit for bit those of ``0.05 + 0.9 * sigmoid(theta)``.
+    """
+    try:
+        lo, hi = (float(x) for x in weight_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"weight_range must be two numbers [lo, hi], got {weight_range!r}"
+                         ) from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo < hi):
+        raise ValueError(f"weight_range must satisfy 0 < lo < hi, got [{lo}, {hi}]")
+    if (lo, hi) == WEIGHT_RANGE:
+        return W_MIN, W_SPAN
+    return lo, hi - lo
 
 
-def theta_from_weights(w) -> np.ndarray:
-    """Inverse of :func:`weights_from_theta`; ``w`` must lie strictly in (0.05, 0.95)."""
+def weights_from_theta(theta: torch.Tensor, weight_range=WEIGHT_RANGE) -> torch.Tensor:
+    """Edge weights ``lo + (hi - lo) * sigmoid(theta)`` in ``weight_range = (lo, hi)``
+    (default the paper's (0.05, 0.95))."""
+    lo, span = weight_range_bounds(weight_range)
+    return lo + span * torch.sigmoid(theta)
+
+
+def theta_from_weights(w, weight_range=WEIGHT_RANGE) -> np.ndarray:
+    """Inverse of :func:`weights_from_theta`; ``w`` must lie strictly inside
+    ``weight_range``."""
+    lo, span = weight_range_bounds(weight_range)
     w = np.asarray(w, dtype=np.float64)
-    if np.any(w <= W_MIN) or np.any(w >= W_MIN + W_SPAN):
-        raise ValueError(f"weights must lie in ({W_MIN}, {W_MIN + W_SPAN}), got "
+    if np.any(w <= lo) or np.any(w >= lo + span):
+        raise ValueError(f"weights must lie in ({lo:.4g}, {lo + span:.4g}), got "
                          f"[{w.min():.4g}, {w.max():.4g}]")
-    p = (w - W_MIN) / W_SPAN
+    p = (w - lo) / span
     return np.log(p) - np.log1p(-p)
 
 
@@ -147,6 +172,9 @@ class TutteSystem:
 
     def __init__(self, mesh: TileMesh, group: GroupSpec | str):
         group = get_group(group)
+        if group.is_deformed:
+            raise ValueError(f"TutteSystem needs the canonical group, got a deformed "
+                             f"{group.name}: use group.base and map positions by group.linear")
         self.mesh, self.group = mesh, group
         self.roles = roles = vertex_roles(mesh, group)
         n, E = mesh.n_vertices, mesh.n_edges
@@ -415,8 +443,9 @@ _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def tutte_system(mesh: TileMesh, group: GroupSpec | str) -> TutteSystem:
     """The system of ``mesh`` and ``group``, assembled once and shared (by
-    :class:`OrbifoldTutte` and :func:`~escherkit.check_tile`) while the mesh lives."""
-    group = get_group(group)
+    :class:`OrbifoldTutte` and :func:`~escherkit.check_tile`) while the mesh lives.
+    A deformed group gets the system of its canonical base group."""
+    group = get_group(group).base
     per_mesh = _SYSTEMS.setdefault(mesh, {})
     if group.name not in per_mesh:
         per_mesh[group.name] = TutteSystem(mesh, group)
@@ -461,6 +490,10 @@ class OrbifoldTutte(torch.nn.Module):
     theta : torch.nn.Parameter, (E,) float64
         One parameter per directed edge; zero (uniform weights 0.5) at start.
 
+    weight_range : (lo, hi), optional
+        Bounds of the edge weights, ``0 < lo < hi`` (default the paper's (0.05, 0.95);
+        ``hi / lo`` caps how thin a feature can get).
+
     laplacian : {"auto", "directed", "symmetric"}
         ``"directed"``: one weight per directed edge, the Laplacian need not be symmetric
         (paper, Sec. 3.3).  ``"symmetric"``: the weights of an edge's two directions are
@@ -476,9 +509,16 @@ class OrbifoldTutte(torch.nn.Module):
     runs on the CPU in float64; CUDA tensors are moved there and back.
     """
 
-    def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto"):
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto",
+                 weight_range=WEIGHT_RANGE):
         super().__init__()
         group = get_group(group)
+        if group.is_deformed:
+            raise ValueError(f"OrbifoldTutte needs the canonical group, got a deformed "
+                             f"{group.name}: solve with group.base and map the tile by "
+                             "group.linear (V @ A.T; the embedding is affine-covariant)")
+        weight_range_bounds(weight_range)  # validates
+        self.weight_range = tuple(float(x) for x in weight_range)
         if laplacian not in ("auto", "directed", "symmetric"):
             raise ValueError("laplacian must be 'auto', 'directed' or 'symmetric', "
                              f"got {laplacian!r}")
@@ -498,7 +538,7 @@ class OrbifoldTutte(torch.nn.Module):
 
     def weights(self, theta: torch.Tensor | None = None) -> torch.Tensor:
         """Weights (E,) or (B,E) actually used in the Laplacian for ``theta``."""
-        w = weights_from_theta(self.theta if theta is None else theta)
+        w = weights_from_theta(self.theta if theta is None else theta, self.weight_range)
         if self.laplacian == "symmetric":
             w = 0.5 * (w + w[..., torch.from_numpy(self.system.reverse).to(w.device)])
         return w

@@ -83,20 +83,29 @@ def reproducing_weights(system, V) -> tuple[np.ndarray, list[np.ndarray]]:
     return w, groups
 
 
-def reproducing_theta(system, V, low: float = 0.0505, high: float = 0.9495) -> np.ndarray:
+def reproducing_theta(system, V, low: float | None = None, high: float | None = None,
+                      weight_range=None) -> np.ndarray:
     """Parameters theta (E,) of :class:`~escherkit.OrbifoldTutte` (directed) that give V.
 
-    Each equation's weights are rescaled into ``[low, high]``; raises ValueError when
-    their spread is too wide for the bounded weights 0.05 + 0.9 sigmoid(theta).
+    ``weight_range`` (lo, hi) is the embedding's (default the paper's (0.05, 0.95)).
+    Each equation's weights are rescaled into ``[low, high]`` (default: the range shrunk
+    by 0.0005 / 0.9 of its span at each end, i.e. [0.0505, 0.9495] for the paper's);
+    raises ValueError when their spread is too wide for the range.
     """
-    from .embedding import theta_from_weights
+    from .embedding import WEIGHT_RANGE, theta_from_weights, weight_range_bounds
 
+    weight_range = WEIGHT_RANGE if weight_range is None else weight_range
+    lo, span = weight_range_bounds(weight_range)
+    margin = span * (0.0005 / 0.9)
+    low = lo + margin if low is None else low
+    high = lo + span - margin if high is None else high
     w, groups = reproducing_weights(system, V)
     w = w.copy()
     for ids in groups:
         s = high / w[ids].max()
         if w[ids].min() * s < low:
             raise ValueError(f"weight spread {w[ids].max() / w[ids].min():.3g} exceeds "
-                             f"{high / low:.3g}; the tile needs weights beyond [0.05, 0.95]")
+                             f"{high / low:.3g}; the tile needs weights beyond "
+                             f"[{lo:.4g}, {lo + span:.4g}]")
         w[ids] *= s
-    return theta_from_weights(w)
+    return theta_from_weights(w, weight_range)

@@ -2,7 +2,9 @@
 
 Paper, Sec. 3.4 and Implementation details.  One step:
 
-1. ``V = OrbifoldTutte(theta)`` - a valid tile in the group's canonical frame (float64).
+1. ``V = OrbifoldTutte(theta) @ A.T`` - a valid tile (float64): the embedding in the
+   group's canonical frame, mapped by the lattice map ``A = lattice_matrix(group, p)``
+   (the identity unless ``config.lattice``; see :mod:`escherkit.lattice`).
 2. Cameras: the tile framed with its global rotation ``phi`` (SDS: the bounding box fills
    the image, plus a random similarity per batch item; image targets: a fixed window in
    which the target's mask has the tile's area).
@@ -30,9 +32,10 @@ import torch
 
 from .atomic import atomic_torch_save, atomic_write_text
 from .checks import TileReport, check_tile, tile_copies
-from .embedding import OrbifoldTutte
+from .embedding import WEIGHT_RANGE, OrbifoldTutte, weight_range_bounds
 from .groups import get_group
 from .groups import isometry as iso
+from .lattice import lattice_matrix, n_lattice_params
 from .mesh import make_mesh
 from .render import Camera, frame_tile, random_similarity, render_tiles
 
@@ -51,6 +54,12 @@ class OptimizeConfig:
     ``{"kind": "image", "target": "bird"}``, ``{"kind": "composite", "target": "bird"}``
     (the picture alone must match the target on a plain background) or
     ``{"kind": "sds", "prompt": "A dolphin"}``.
+
+    ``lattice``: also optimise the group's area-preserving lattice map (shear and stretch
+    for o, 2222; a stretch along the axes for the rectangular and rhombic groups; nothing
+    for the others), at rate ``lr_lattice``.  Off by default (the paper keeps the lattice
+    fixed); the escherize command turns it on.  ``weight_range``: ``[lo, hi]`` of the edge
+    weights, ``0 < lo < hi`` (the paper's [0.05, 0.95] by default).
     """
 
     group: str = "632"
@@ -72,6 +81,9 @@ class OptimizeConfig:
     split: int = 1
     internal_symmetry: bool = False
     laplacian: str = "auto"
+    lattice: bool = False
+    lr_lattice: float = 0.01
+    weight_range: list = field(default_factory=lambda: list(WEIGHT_RANGE))
     seed: int = 0
     checkpoint_every: int = 200
     device: str = "cpu"
@@ -86,6 +98,13 @@ class OptimizeConfig:
             raise ValueError(f"steps must be a non-negative int, got {self.steps!r}")
         if not 0.0 <= self.texture_drop <= 1.0:
             raise ValueError(f"texture_drop must lie in [0, 1], got {self.texture_drop}")
+        if not isinstance(self.lattice, bool):
+            raise ValueError(f"lattice must be a bool, got {self.lattice!r}")
+        if isinstance(self.weight_range, (str, bytes)) or not hasattr(self.weight_range,
+                                                                        "__len__"):
+            raise ValueError(f"weight_range must be a list [lo, hi], got {self.weight_range!r}")
+        weight_range_bounds(self.weight_range)  # 0 < lo < hi
+        self.weight_range = [float(x) for x in self.weight_range]
         if not isinstance(self.guidance, dict) or "kind" not in self.guidance:
             raise ValueError(f"guidance must be a dict with a 'kind', got {self.guidance!r}")
 
@@ -176,8 +195,11 @@ class TileOptimizer:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.group = get_group(cfg.group)
         self.mesh = make_mesh(self.group, cfg.mesh_resolution)
-        self.embedding = OrbifoldTutte(self.mesh, self.group, laplacian=cfg.laplacian)
+        self.embedding = OrbifoldTutte(self.mesh, self.group, laplacian=cfg.laplacian,
+                                       weight_range=cfg.weight_range)
         self.phi = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
+        self.lattice_params = torch.nn.Parameter(
+            torch.zeros(n_lattice_params(self.group), dtype=torch.float64))
         g = torch.Generator().manual_seed(cfg.seed + 1)
         tex0 = 0.02 * torch.randn(cfg.channels, cfg.texture_size, cfg.texture_size, generator=g)
         self.texture_logits = torch.nn.Parameter(tex0.to(self.device))
@@ -186,6 +208,8 @@ class TileOptimizer:
         if cfg.optimize_geometry:
             groups += [{"params": [self.embedding.theta], "lr": lr_theta},
                        {"params": [self.phi], "lr": cfg.lr_phi}]
+            if self.lattice_active:
+                groups.append({"params": [self.lattice_params], "lr": cfg.lr_lattice})
         self.optimizer = torch.optim.Adam(groups)
         if guidance is None:
             guidance = make_guidance(cfg.guidance, self.device, self._guidance_generator())
@@ -214,15 +238,39 @@ class TileOptimizer:
         """(C, T, T) texture in [0.05, 0.95] (paper: a sigmoid, affinely rescaled)."""
         return 0.05 + 0.9 * torch.sigmoid(self.texture_logits)
 
+    @property
+    def lattice_active(self) -> bool:
+        """The lattice map is a parameter of this run (``config.lattice`` and a group whose
+        lattice can change)."""
+        return self.config.lattice and len(self.lattice_params) > 0
+
+    def lattice_matrix(self) -> torch.Tensor:
+        """(2, 2) float64 lattice map ``A`` (det 1; the identity when not optimised)."""
+        return lattice_matrix(self.group, self.lattice_params)
+
+    def deformed_group(self):
+        """The group deformed by the current lattice map (the canonical group if off)."""
+        if not self.lattice_active:
+            return self.group
+        return self.group.deformed(self.lattice_matrix().detach().cpu().numpy())
+
     def vertices(self) -> torch.Tensor:
-        """(n, 2) float64 tile in the canonical frame."""
-        return self.embedding()
+        """(n, 2) float64 tile of :meth:`deformed_group`: the embedding mapped by the
+        lattice map, ``V @ A.T`` (the embedding is affine-covariant: no other solve)."""
+        V = self.embedding()
+        if not self.lattice_active:
+            return V
+        return V @ self.lattice_matrix().T
 
     def _shown(self, V: torch.Tensor):
         """Vertices, faces and uv of what is rendered (several copies for symmetry)."""
         if self.sym_maps is None:
             return V, self.faces, self.uv
         maps = torch.as_tensor(self.sym_maps, dtype=V.dtype, device=V.device)
+        if self.lattice_active:  # the same symmetries of the deformed group: A g A^-1
+            A = self.lattice_matrix().to(dtype=V.dtype, device=V.device)
+            M = A @ maps[:, :, :2] @ torch.linalg.inv(A)
+            maps = torch.cat([M, (maps[:, :, 2] @ A.T)[:, :, None]], dim=2)
         Vs = torch.einsum("kij,nj->kni", maps[:, :, :2], V) + maps[:, None, :, 2]
         n = V.shape[0]
         faces = torch.cat([self.faces + k * n for k in range(len(maps))])
@@ -327,6 +375,7 @@ class TileOptimizer:
             "step": self.step_count,
             "theta": self.embedding.theta.detach().clone(),
             "phi": self.phi.detach().clone(),
+            "lattice": self.lattice_params.detach().clone(),
             "texture_logits": self.texture_logits.detach().cpu().clone(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
@@ -342,6 +391,8 @@ class TileOptimizer:
         with torch.no_grad():
             self.embedding.theta.copy_(state["theta"])
             self.phi.copy_(state["phi"])
+            if "lattice" in state:  # (absent in runs saved before the lattice existed)
+                self.lattice_params.copy_(state["lattice"])
             self.texture_logits.copy_(state["texture_logits"].to(self.device))
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
@@ -357,8 +408,10 @@ class TileOptimizer:
 class OptimizeResult:
     """A finished (or interrupted) run.
 
-    ``V`` (n,2) float64 is in the group's canonical frame (the frame of tile_copies);
-    pictures apply the global rotation ``phi`` (radians).
+    ``V`` (n,2) float64 is the final tile with the lattice map applied (the frame of
+    ``tile_copies(group, V)``); ``group`` is the group deformed by that map
+    (``group.linear``; the canonical group when the lattice was fixed).  Pictures apply
+    the global rotation ``phi`` (radians) on top.
     """
 
     mesh: object
@@ -395,12 +448,14 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
         V = opt.vertices().detach().cpu().numpy()
         tex = opt.texture().detach().cpu().numpy()
     phi = float(opt.phi.detach())
-    report = check_tile(opt.mesh, opt.group, V)
+    group = opt.deformed_group()
+    report = check_tile(opt.mesh, group, V)
     if not report.ok:
         raise RuntimeError(f"refusing to save an invalid tile: {report}")
     atomic_write_text(run_dir / "config.json", json.dumps(opt.config.to_dict(), indent=2))
     atomic_torch_save({"theta": opt.embedding.theta.detach().clone(),
                         "phi": opt.phi.detach().clone(),
+                        "lattice": opt.lattice_params.detach().clone(),
                         "texture_logits": opt.texture_logits.detach().cpu().clone()},
                        run_dir / "params.pt")
     _write_history(run_dir / "history.csv", opt.history)
@@ -408,18 +463,19 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     tile = tile_picture(opt, size=512)
     save_png(run_dir / "tile.png", tile)
     save_obj(run_dir / "mesh.obj", opt.mesh, V, texture=tex)
-    img = tiling_image(opt.mesh, V, torch.from_numpy(tex), opt.group, phi=phi,
+    img = tiling_image(opt.mesh, V, torch.from_numpy(tex), group, phi=phi,
                        size=tiling_size)
     save_png(run_dir / "tiling.png", img)
     ppu = 512 / float(np.max(np.ptp(V, axis=0)))
     picture = render_tile_image(opt.mesh, V, torch.from_numpy(tex), pixels_per_unit=ppu)
-    save_tiling_svg(run_dir / "tiling.svg", opt.mesh, V, opt.group, tile_png=picture, phi=phi)
-    summary = {"steps": opt.step_count, "phi": phi, "valid": report.ok,
+    save_tiling_svg(run_dir / "tiling.svg", opt.mesh, V, group, tile_png=picture, phi=phi)
+    summary = {"steps": opt.step_count, "phi": phi, "lattice": group.linear.tolist(),
+               "lattice_params": opt.lattice_params.detach().tolist(), "valid": report.ok,
                "flipped": report.flipped, "boundary_residual": report.boundary_residual,
                "overlap": report.overlap, "gap": report.gap,
                "final_loss": opt.history[-1]["loss"] if opt.history else None}
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
-    return OptimizeResult(opt.mesh, opt.group, V, phi, opt.embedding.theta.detach().numpy(),
+    return OptimizeResult(opt.mesh, group, V, phi, opt.embedding.theta.detach().numpy(),
                           tex, list(opt.history), report, run_dir, opt.config)
 
 
@@ -474,7 +530,7 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         if resume:
             if not ckpt.exists():
                 raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}")
-            state = torch.load(ckpt, weights_only=False)
+            state = torch.load(ckpt, weights_only=True)
             diff = config.differences(OptimizeConfig.from_dict(state["config"]))
             if diff:
                 listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
@@ -515,9 +571,10 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
     with torch.no_grad():
         V = opt.vertices().detach().cpu().numpy()
         tex = opt.texture().detach().cpu().numpy()
-    return OptimizeResult(opt.mesh, opt.group, V, float(opt.phi.detach()),
+    group = opt.deformed_group()
+    return OptimizeResult(opt.mesh, group, V, float(opt.phi.detach()),
                           opt.embedding.theta.detach().numpy(), tex, list(opt.history),
-                          check_tile(opt.mesh, opt.group, V), None, opt.config)
+                          check_tile(opt.mesh, group, V), None, opt.config)
 
 
 class LiveView:
@@ -553,7 +610,7 @@ class LiveView:
             V = opt.vertices().detach().cpu().numpy()
             tex = opt.texture().detach().cpu()
         self.tile.value = png_bytes(tile_picture(opt, self.size))
-        self.tiling.value = png_bytes(tiling_image(opt.mesh, V, tex, opt.group,
+        self.tiling.value = png_bytes(tiling_image(opt.mesh, V, tex, opt.deformed_group(),
                                                    phi=float(opt.phi.detach()),
                                                    size=self.size))
         last = opt.history[-1]
