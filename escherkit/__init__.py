@@ -17,7 +17,13 @@ from .embedding import (
     weights_from_theta,
 )
 from .groups import GroupSpec, get_group, group_names
-from .lattice import deform_group, lattice_kind, lattice_matrix, n_lattice_params
+from .lattice import (
+    deform_group,
+    lattice_kind,
+    lattice_matrix,
+    lattice_params_from_matrix,
+    n_lattice_params,
+)
 from .mesh import TileMesh, make_mesh
 from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
 from .runs import Run, load_run
@@ -28,7 +34,8 @@ __version__ = "0.1.0"
 __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
     "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "deform_group", "get_group",
-    "group_names", "lattice_kind", "lattice_matrix", "load_run", "n_lattice_params", "Run",
+    "group_names", "lattice_kind", "lattice_matrix",
+    "lattice_params_from_matrix", "load_run", "n_lattice_params", "Run",
     "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta", "signed_areas",
     "theta_from_weights",
     "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",

@@ -89,16 +89,15 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
 
     ``weight_range`` (lo, hi) is the embedding's (default the paper's (0.05, 0.95)).
     Each equation's weights are rescaled into ``[low, high]`` (default: the range shrunk
-    by 0.0005 / 0.9 of its span at each end, i.e. [0.0505, 0.9495] for the paper's);
+    by ``lo / 100`` at each end, i.e. [0.0505, 0.9495] for the paper's);
     raises ValueError when their spread is too wide for the range.
     """
     from .embedding import WEIGHT_RANGE, theta_from_weights, weight_range_bounds
 
     weight_range = WEIGHT_RANGE if weight_range is None else weight_range
     lo, span = weight_range_bounds(weight_range)
-    margin = span * (0.0005 / 0.9)
-    low = lo + margin if low is None else low
-    high = lo + span - margin if high is None else high
+    low = lo + 0.01 * lo if low is None else low
+    high = lo + span - 0.01 * lo if high is None else high
     w, groups = reproducing_weights(system, V)
     w = w.copy()
     for ids in groups:

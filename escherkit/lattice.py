@@ -22,6 +22,7 @@ the same weights, so a deformed tile costs no new solve: ``emb(theta) @ A.T``.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from .groups import GroupSpec, get_group
@@ -90,6 +91,30 @@ def lattice_matrix(group: GroupSpec | str, params=None) -> torch.Tensor:
     zero = torch.zeros((), dtype=params.dtype, device=params.device)
     h = params[1] if kind == "similarity" else zero
     return torch.stack([torch.stack([e, h]), torch.stack([zero, 1.0 / e])])
+
+
+def lattice_params_from_matrix(group: GroupSpec | str, A) -> torch.Tensor:
+    """Inverse of :func:`lattice_matrix`: the (n_lattice_params(group),) float64 params of
+    ``A`` (2,2).
+
+    Raises
+    ------
+    ValueError
+        When ``A`` is not of the group's form (upper triangular with det 1, diagonal with
+        det 1, or the identity).
+    """
+    A = (A.detach().cpu().to(torch.float64) if hasattr(A, "detach")
+         else torch.tensor(np.array(A, dtype=np.float64)))
+    kind = lattice_kind(group)
+    if A.shape != (2, 2) or A[0, 0] <= 0:
+        raise ValueError(f"A: expected a (2, 2) map with A[0, 0] > 0, got {A.tolist()}")
+    s = torch.log(A[0, 0])
+    params = {"similarity": torch.stack([s, A[0, 1]]), "stretch": s[None],
+              "none": torch.zeros(0, dtype=torch.float64)}[kind]
+    if not torch.allclose(lattice_matrix(group, params), A, rtol=0, atol=1e-12):
+        raise ValueError(f"A = {A.tolist()} is not a lattice map of group "
+                         f"{get_group(group).name} ({kind}; see lattice_matrix)")
+    return params
 
 
 def deform_group(group: GroupSpec | str, A) -> GroupSpec:

@@ -309,12 +309,14 @@ def _logit_texture(tex: np.ndarray) -> torch.Tensor:
 
 def _evaluation_optimizer(obj, guidance):
     """A TileOptimizer (batch 1, no augmentation) holding ``obj``'s tile and texture."""
+    from .lattice import lattice_params_from_matrix
     from .optimize import OptimizeConfig, TileOptimizer
 
     if isinstance(obj, TileOptimizer):
         cfg, guidance = obj.config, guidance if guidance is not None else obj.guidances
         theta, phi = obj.embedding.theta.detach(), obj.phi.detach()
         logits = obj.texture_logits.detach().cpu()
+        lattice = obj.lattice_params.detach()
     else:
         cfg = getattr(obj, "config", None)
         if cfg is None and getattr(obj, "run_dir", None) is not None:
@@ -326,12 +328,17 @@ def _evaluation_optimizer(obj, guidance):
         theta = torch.as_tensor(obj.theta, dtype=torch.float64)
         phi = torch.tensor(float(obj.phi), dtype=torch.float64)
         logits = _logit_texture(obj.texture)
+        group = getattr(obj, "group", None)
+        lattice = None if group is None or not group.is_deformed else \
+            lattice_params_from_matrix(group, group.linear)
     ev = TileOptimizer(dataclasses.replace(cfg, batch_size=1, augment=False,
                                            device="cpu"), guidance)
     with torch.no_grad():
         ev.embedding.theta.copy_(theta)
         ev.phi.copy_(phi)
         ev.texture_logits.copy_(logits)
+        if lattice is not None:
+            ev.lattice_params.copy_(lattice)
     return ev
 
 
@@ -364,7 +371,7 @@ def tile_metrics(obj, guidance=None, clip_prompt: str | None = None,
     with torch.no_grad():
         V = ev.vertices().detach().cpu().numpy()
         tex = ev.texture().detach().cpu().numpy()
-    out = validity(mesh, ev.group, V)
+    out = validity(mesh, ev.deformed_group(), V)
     # 1. Background: flat texture, or the fixed render background (white) when it was fixed.
     colour, alpha = tile_render(mesh, V, tex, size)
     fixed = None if cfg.random_background else 1.0

@@ -69,14 +69,16 @@ def read_obj_vertices(path) -> tuple[np.ndarray, np.ndarray]:
     """``(V, F)`` of an OBJ written by :func:`escherkit.export.save_obj`: (n, 2) float64
     positions (x, y) and (m, 3) int64 faces (0-based, vertex indices only)."""
     V, F = [], []
-    for ln in Path(path).read_text(encoding="utf-8").splitlines():
+    for k, ln in enumerate(Path(path).read_text(encoding="utf-8").splitlines()):
         parts = ln.split()
-        if not parts:
-            continue
-        if parts[0] == "v":
-            V.append((float(parts[1]), float(parts[2])))
-        elif parts[0] == "f":
-            F.append([int(p.split("/")[0]) - 1 for p in parts[1:4]])
+        try:
+            if parts and parts[0] == "v":
+                V.append((float(parts[1]), float(parts[2])))
+            elif parts and parts[0] == "f":
+                F.append([int(p.split("/")[0]) - 1 for p in parts[1:4]])
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}: line {k + 1} is not an OBJ vertex or face: "
+                             f"{ln[:60]!r}") from None
     return np.array(V, dtype=np.float64).reshape(-1, 2), np.array(F, dtype=np.int64)
 
 

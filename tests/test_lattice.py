@@ -61,6 +61,15 @@ def test_lattice_matrix_det_one_identity_and_gradient(name):
     assert lattice_matrix(name, torch.zeros(n, dtype=torch.float32)).dtype == torch.float32
 
 
+@pytest.mark.parametrize("name,params", [("o", [0.3, -1.2]), ("*x", [-0.7]), ("632", [])])
+def test_lattice_params_from_matrix_inverts_lattice_matrix(name, params):
+    A = lattice_matrix(name, torch.tensor(params, dtype=torch.float64))
+    back = ek.lattice_params_from_matrix(name, A.numpy())
+    torch.testing.assert_close(back, torch.tensor(params, dtype=torch.float64))
+    with pytest.raises(ValueError, match="not a lattice map"):
+        ek.lattice_params_from_matrix(name, np.array([[1.0, 0.0], [0.4, 1.0]]))
+
+
 def test_lattice_matrix_wrong_length():
     with pytest.raises(ValueError, match=r"expected shape \(2,\), got \(1,\)"):
         lattice_matrix("2222", torch.zeros(1))
@@ -129,3 +138,141 @@ def test_embedding_is_affine_covariant(name):
                                    atol=1e-10)
     for c, _ in d.cones + d.mirror_corners:
         np.testing.assert_allclose(V[mesh.corners[c]], d.corners[c], atol=1e-10)
+
+
+LATTICE_GROUPS = [n for n in ek.group_names() if lattice_kind(n) != "none"]
+
+
+def deformed_tile(name, res=7, seed=0, params=(0.45, -0.5)):
+    g = ek.get_group(name)
+    mesh = ek.make_mesh(g, res)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(mesh, g)(ek.random_theta(mesh, 1.5, seed=seed)).numpy()
+    A = lattice_matrix(g, torch.tensor(params[: n_lattice_params(g)])).numpy()
+    return g, g.deformed(A), mesh, V @ A.T
+
+
+@pytest.mark.parametrize("name", LATTICE_GROUPS)
+def test_deformed_tile_tiles_the_plane(name):
+    """Random theta and lattice map: the deformed tile is valid for the deformed group
+    (folds, boundary conditions, and its copies cover a window exactly once), and is not
+    a tile of the canonical group."""
+    rng = np.random.default_rng(len(name))
+    params = tuple(rng.uniform(-0.6, 0.6, size=2))
+    g, d, mesh, V = deformed_tile(name, seed=int(rng.integers(100)), params=params)
+    report = ek.check_tile(mesh, d, V)
+    assert report.ok, str(report)
+    assert report.n_copies >= g.copies_per_cell
+    wrong = ek.check_tile(mesh, g, V)
+    assert not wrong.ok
+    maps = ek.tile_copies(d, V, rings=1)
+    assert maps.shape == (9 * g.copies_per_cell, 2, 3)
+    np.testing.assert_allclose(maps[0], iso.IDENTITY, atol=1e-12)
+
+
+def test_a_map_the_group_refuses_never_reaches_the_tile():
+    """A tile stretched for 442 (which only keeps similarities) cannot be described: the
+    deformed group is refused, and as a 442 tile it fails the check."""
+    g = ek.get_group("442")
+    mesh = ek.make_mesh(g, 6)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(mesh, g)(ek.random_theta(mesh, 1.0, seed=2)).numpy()
+    with pytest.raises(ValueError, match="does not keep group 442"):
+        deform_group(g, STRETCH)
+    assert not ek.check_tile(mesh, g, V @ STRETCH.T).ok
+    # and a shear of a stretch group leaves its deformed-by-stretch group's tiling
+    g, d, mesh, V = deformed_tile("22x")
+    assert not ek.check_tile(mesh, d, V @ SHEAR.T).ok
+
+
+def test_check_tile_refuses_a_mesh_of_another_group():
+    g, d, mesh, V = deformed_tile("2222")
+    with pytest.raises(ValueError, match="mesh was made for group '2222', got group 'o'"):
+        ek.check_tile(mesh, "o", V)
+
+
+def test_embedding_and_system_need_the_canonical_group():
+    g, d, mesh, V = deformed_tile("2222")
+    with pytest.raises(ValueError, match="canonical group"):
+        ek.OrbifoldTutte(mesh, d)
+    with pytest.raises(ValueError, match="canonical group"):
+        ek.TutteSystem(mesh, d)
+    assert ek.make_mesh(d, 7).group == "2222"  # meshes live in the canonical frame
+    np.testing.assert_array_equal(ek.make_mesh(d, 7).vertices, mesh.vertices)
+
+
+def test_pictures_and_exports_of_a_deformed_tiling(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from escherkit import export as ex
+    from escherkit import tiling as T
+
+    g, d, mesh, V = deformed_tile("2222", params=(0.5, 0.6))
+    img = T.tiling_image(mesh, V, torch.ones(1, 4, 4), d, phi=0.3, size=96,
+                         colouring="none", outline=False, background="black")
+    assert img.min() > 0.999  # the deformed copies cover the picture, no seam
+    maps = ek.tile_copies(d, V, rings=1)
+    labels = T.orientation_classes(maps)
+    assert len(np.unique(labels)) == 2  # 2222: the tile and its half-turned copies
+    ex.save_tiling_svg(tmp_path / "t.svg", mesh, V, d, colouring="orientation", rings=1)
+    paths = ET.parse(tmp_path / "t.svg").getroot().findall(".//{http://www.w3.org/2000/svg}path")
+    assert len(paths) == len(maps)
+    pieces = ex.tiling_pieces(mesh, V, d, n_pieces=3, thickness_mm=2.0, size_mm=20.0)
+    assert len(pieces) == 3 and all(p.n_open_edges == 0 for p in pieces)
+
+
+# ----------------------------------------------------------------------- weight range
+def test_default_weight_range_is_bit_identical():
+    theta = torch.linspace(-8, 8, 101, dtype=torch.float64)
+    assert torch.equal(ek.weights_from_theta(theta), 0.05 + 0.9 * torch.sigmoid(theta))
+    assert torch.equal(ek.weights_from_theta(theta, [0.05, 0.95]),
+                       ek.weights_from_theta(theta))
+
+
+def test_weight_range_round_trip_and_bounds():
+    rng = (0.01, 0.99)
+    theta = torch.linspace(-6, 6, 41, dtype=torch.float64)
+    w = ek.weights_from_theta(theta, rng)
+    assert float(w.min()) > 0.01 and float(w.max()) < 0.99
+    np.testing.assert_allclose(ek.theta_from_weights(w.numpy(), rng), theta.numpy(),
+                               rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match=r"weights must lie in \(0.05, 0.95\)"):
+        ek.theta_from_weights([0.02])
+    for bad in ([0.5, 0.5], [0.0, 1.0], [-1, 2], [0.1], "ab"):
+        with pytest.raises(ValueError, match="weight_range"):
+            ek.weights_from_theta(theta, bad)
+
+
+def test_wider_weight_range_gives_valid_and_thinner_tiles():
+    """The same theta, a wider range: still a valid tile (any positive weights tile), and
+    the largest weight ratio of a vertex can exceed the paper's cap of 19."""
+    g = ek.get_group("442")
+    mesh = ek.make_mesh(g, 8)
+    theta = 6.0 * ek.random_theta(mesh, 1.0, seed=4)
+    wide = ek.OrbifoldTutte(mesh, g, weight_range=(0.002, 0.998))
+    with torch.no_grad():
+        V = wide(theta).numpy()
+        w = wide.weights(theta).numpy()
+    assert ek.check_tile(mesh, g, V).ok
+    assert w.max() / w.min() > 19
+    with pytest.raises(ValueError, match="0 < lo < hi"):
+        ek.OrbifoldTutte(mesh, g, weight_range=(0.9, 0.1))
+
+
+def test_reproducing_theta_in_a_wider_range():
+    """The inverse direction accepts the range: theta found for the wide range reproduces
+    a tile whose weight spread the paper's range cannot hold."""
+    from escherkit.inverse import reproducing_theta
+
+    g = ek.get_group("442")
+    mesh = ek.make_mesh(g, 7)
+    rng = (0.001, 0.999)
+    emb = ek.OrbifoldTutte(mesh, g, laplacian="directed", weight_range=rng)
+    with torch.no_grad():
+        V = emb(2.0 * ek.random_theta(mesh, 1.0, seed=0)).numpy()
+    with pytest.raises(ValueError, match=r"beyond \[0.05, 0.95\]"):
+        reproducing_theta(emb.system, V)
+    theta = reproducing_theta(emb.system, V, weight_range=rng)
+    with torch.no_grad():
+        again = emb(torch.from_numpy(theta)).numpy()
+    np.testing.assert_allclose(again, V, atol=1e-8)

@@ -2,6 +2,7 @@
 are valid and complete, bad configs are refused."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -124,3 +125,107 @@ def test_bad_config_is_refused():
         OptimizeConfig.from_dict({"group": "442", "colour": 1})
     with pytest.raises(ValueError, match="unknown guidance kind"):
         TileOptimizer(small(guidance={"kind": "clip"}))
+
+
+def test_lattice_is_a_parameter_with_a_gradient():
+    opt = TileOptimizer(small(group="2222", lattice=True, texture_drop=0.0))
+    assert opt.lattice_params.shape == (2,) and opt.lattice_active
+    assert any(opt.lattice_params is p for grp in opt.optimizer.param_groups
+               for p in grp["params"])
+    out = opt.render(opt.vertices(), textured=True)
+    opt.guidances[0](out.image, out.alpha).loss.backward()
+    assert opt.lattice_params.grad is not None and opt.lattice_params.grad.abs().max() > 0
+    # off by default, and nothing to optimise for a rigid lattice
+    assert not TileOptimizer(small(group="2222")).lattice_active
+    assert not TileOptimizer(small(group="442", lattice=True)).lattice_active
+
+
+def test_resume_continues_exactly_with_lattice(tmp_path):
+    cfg = small(group="2222", steps=6, lattice=True, lr_lattice=0.05)
+    straight = optimize(cfg, progress=False)
+
+    def interrupt(opt, row):
+        if opt.step_count == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        optimize(cfg, out_dir=tmp_path / "b", callback=interrupt, progress=False)
+    resumed = optimize(cfg, out_dir=tmp_path / "b", resume=True, progress=False)
+    assert [r["loss"] for r in resumed.history] == [r["loss"] for r in straight.history]
+    np.testing.assert_array_equal(resumed.V, straight.V)
+    np.testing.assert_array_equal(resumed.group.linear, straight.group.linear)
+    assert not np.allclose(straight.group.linear, np.eye(2))  # the lattice did move
+
+
+def test_load_run_gives_the_saved_deformed_tile(tmp_path):
+    cfg = small(group="2222", steps=5, lattice=True, lr_lattice=0.1, rgb=True)
+    res = optimize(cfg, out_dir=tmp_path / "run", progress=False)
+    run = ek.load_run(tmp_path / "run")
+    lines = [ln.split() for ln in (tmp_path / "run" / "mesh.obj").read_text().splitlines()]
+    V_obj = np.array([[float(x) for x in ln[1:3]] for ln in lines if ln and ln[0] == "v"])
+    assert run.V.dtype == np.float64 and run.V.shape == (run.mesh.n_vertices, 2)
+    np.testing.assert_allclose(run.V, V_obj, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.V, res.V, rtol=0, atol=1e-12)
+    assert run.group.name == "2222" and run.group.is_deformed
+    assert not np.allclose(run.lattice, np.eye(2))
+    np.testing.assert_allclose(run.lattice, run.group.linear)
+    np.testing.assert_allclose(json.loads((tmp_path / "run" / "result.json").read_text())[
+        "lattice"], run.lattice, atol=1e-15)
+    assert np.linalg.det(run.lattice) == pytest.approx(1.0)
+    assert ek.check_tile(run.mesh, run.group, run.V).ok
+    assert not ek.check_tile(run.mesh, "2222", run.V).ok  # the canonical lattice is left
+    maps = ek.tile_copies(run.group, run.V, rings=1)
+    assert maps.shape == (18, 2, 3)
+    assert run.phi == res.phi and run.config == cfg
+    assert run.texture.shape == (3, 16, 16)
+    np.testing.assert_allclose(run.texture, res.texture)
+    np.testing.assert_array_equal(run.theta, res.theta)
+    from escherkit.metrics import tile_metrics
+    assert tile_metrics(run, size=32)["valid"]  # the metrics see the deformed tile
+    # files that do not belong together are refused
+    shutil.copytree(tmp_path / "run", tmp_path / "moved")
+    corrupt_vertex(tmp_path / "moved" / "mesh.obj", lambda x: repr(x + 1e-6))
+    with pytest.raises(ValueError, match="not the tile of params.pt"):
+        ek.load_run(tmp_path / "moved")
+    corrupt_vertex(tmp_path / "moved" / "mesh.obj", lambda x: "zero")
+    with pytest.raises(ValueError, match="mesh.obj.*line"):
+        ek.load_run(tmp_path / "moved")
+
+
+def test_load_run_refuses_what_is_not_a_finished_run(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such folder"):
+        ek.load_run(tmp_path / "nowhere")
+
+    def interrupt(opt, row):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        optimize(small(steps=3), out_dir=tmp_path / "half", callback=interrupt,
+                 progress=False)
+    with pytest.raises(FileNotFoundError, match="not a finished run.*missing.*has not finished"):
+        ek.load_run(tmp_path / "half")
+
+
+def corrupt_vertex(obj, text_of_x):
+    lines = obj.read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("v "))
+    _, x, y, z = lines[k].split()
+    lines[k] = f"v {text_of_x(float(x))} {y} {z}"
+    obj.write_text("\n".join(lines) + "\n")
+
+
+def test_config_weight_range_and_lattice():
+    cfg = small(weight_range=(0.01, 0.99))
+    assert cfg.weight_range == [0.01, 0.99]  # a list: config.json stays JSON
+    assert OptimizeConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    opt = TileOptimizer(cfg)
+    assert opt.embedding.weight_range == (0.01, 0.99)
+    w = opt.embedding.weights(torch.full((opt.mesh.n_edges,), 30.0, dtype=torch.float64))
+    assert float(w.max()) == pytest.approx(0.99)
+    assert small().weight_range == [0.05, 0.95] and small().lattice is False
+    with pytest.raises(ValueError, match="0 < lo < hi"):
+        small(weight_range=[0.5, 0.2])
+    with pytest.raises(ValueError, match="weight_range must be a list"):
+        small(weight_range=0.5)
+    with pytest.raises(ValueError, match="lattice must be a bool"):
+        small(lattice="yes")
