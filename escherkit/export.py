@@ -4,7 +4,7 @@ Every writer is atomic: it writes a temporary file in the target's folder and mo
 onto the target with :func:`os.replace`, so a reader never sees a half-written file and
 an error leaves no file behind (an existing target is kept unchanged).
 
-Units: OBJ keeps the tile's own units (the canonical frame, z = 0).  STL and SVG are in
+Units: OBJ keeps the tile's own units (the group's frame, z = 0).  STL and SVG are in
 millimetres: the tile is scaled uniformly so that the longer side of its bounding box is
 ``size_mm`` (STL), or the drawing is ``width_mm`` wide (SVG).
 """
@@ -135,7 +135,7 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
     path : str or Path
     mesh : TileMesh
     V : (n, 2) array or tensor
-        The tile in the group's canonical frame.
+        The tile in the group's frame (deformed by ``group.linear`` for a deformed group).
     group : GroupSpec or str
     tile_png : None, str or Path, (h, w, 3 or 4) array, or TileImage
         The tile's picture.  Its edges span ``tile_extent`` ``(xmin, xmax, ymin, ymax)``

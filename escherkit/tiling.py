@@ -1,6 +1,8 @@
 """Pictures of the tiling: copies of the textured tile, coloured by orientation as in Escher.
 
-Frames: the tile ``V`` lives in the group's canonical frame (y up).  The optimisation's
+Frames: the tile ``V`` lives in the group's frame (y up): the canonical one, or for a
+deformed group (:meth:`GroupSpec.deformed`, e.g. ``ek.load_run(d).group``) the canonical
+frame mapped by ``group.linear``.  The optimisation's
 global rotation ``phi`` is applied to the whole tiling, so copy ``k`` as shown is
 ``R(phi) (A_k v + t_k)`` with ``[A_k | t_k]`` from :func:`escherkit.tile_copies`.
 Images are (H, W, 3) arrays, row 0 on top.
@@ -333,7 +335,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     ----------
     mesh : TileMesh
     V : (n, 2) array or tensor
-        The tile in the group's canonical frame (e.g. ``OrbifoldTutte(mesh, group)()``).
+        The tile in the group's frame (e.g. ``OrbifoldTutte(mesh, group)()``, or a
+        deformed group's tile ``OrbifoldTutte(mesh, group.base)() @ group.linear.T``).
     texture : (C, Ht, Wt) array or tensor
         Values in [0, 1], C = 1 (greyscale, the paper's default) or 3.
     group : GroupSpec or str

@@ -229,3 +229,18 @@ def test_config_weight_range_and_lattice():
         small(weight_range=0.5)
     with pytest.raises(ValueError, match="lattice must be a bool"):
         small(lattice="yes")
+
+
+def test_internal_symmetry_follows_the_deformed_lattice():
+    """The copies shown around the cone point are copies of the deformed tiling."""
+    opt = TileOptimizer(small(group="2222", lattice=True, internal_symmetry=True))
+    with torch.no_grad():
+        opt.lattice_params.copy_(torch.tensor([0.4, 0.5]))
+        V = opt.vertices()
+        Vs = opt._shown(V)[0].numpy()
+    V = V.numpy()
+    n = len(V)
+    maps = ek.tile_copies(opt.deformed_group(), V, rings=1)
+    for k in range(1, len(Vs) // n):
+        shown = Vs[k * n:(k + 1) * n]
+        assert min(np.abs(V @ m[:, :2].T + m[:, 2] - shown).max() for m in maps) < 1e-9
