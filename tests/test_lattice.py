@@ -276,3 +276,16 @@ def test_reproducing_theta_in_a_wider_range():
     with torch.no_grad():
         again = emb(torch.from_numpy(theta)).numpy()
     np.testing.assert_allclose(again, V, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", LATTICE_GROUPS)
+def test_strongly_deformed_groups_keep_their_cell(name):
+    """Even at a 50:1 stretch the deformed group finds copies_per_cell copies per cell of
+    area copies x tile area (glides sit at exact ties of the lattice reduction)."""
+    g = ek.get_group(name)
+    for params in ([-1.95, 0.0], [1.95, 1.7], [0.6, -2.5]):
+        p = torch.tensor(params[: n_lattice_params(g)], dtype=torch.float64)
+        d = g.deformed(lattice_matrix(g, p))
+        assert len(d.cell_isometries) == g.copies_per_cell
+        assert abs(np.linalg.det(d.lattice)) == pytest.approx(g.copies_per_cell * g.area,
+                                                               rel=1e-9)

@@ -255,16 +255,22 @@ class GroupSpec:
 
     @staticmethod
     def _reduce(g: np.ndarray, lattice: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """Shift ``g`` by a lattice vector so that ``g(point)`` lies nearest to ``point``."""
+        """Shift ``g`` by a lattice vector so that ``g(point)`` lies nearest to ``point``.
+
+        Ties (a glide moves every point by half a lattice vector along its axis) go to the
+        first candidate; "equal" allows for rounding relative to the lattice's size, so
+        that elements one lattice vector apart reduce to the same one.
+        """
         d = iso.apply(g, point) - point
         coeff = np.linalg.solve(lattice.T, d)
+        tol = 1e-9 * float(np.max(np.linalg.norm(lattice, axis=1)))
         best, best_n = None, np.inf
         base = np.floor(coeff)
         for di in (0, 1):
             for dj in (0, 1):
                 n = base + (di, dj)
                 r = d - n @ lattice
-                if np.linalg.norm(r) < best_n - 1e-12:
+                if np.linalg.norm(r) < best_n - tol:
                     best, best_n = n, np.linalg.norm(r)
         out = g.copy()
         out[:, 2] -= best @ lattice
