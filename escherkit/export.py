@@ -155,7 +155,7 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
     Path
     """
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     if not (width_mm > 0 and stroke_mm >= 0 and margin_mm >= 0):
         raise ValueError(f"width_mm > 0, stroke_mm >= 0, margin_mm >= 0 expected, got "
                          f"{width_mm}, {stroke_mm}, {margin_mm}")
@@ -399,7 +399,7 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
         map as shown, ``R(phi) [A | t]``, in the tile's units.
     """
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     if not isinstance(n_pieces, (int, np.integer)) or n_pieces < 1:
         raise ValueError(f"n_pieces: expected a positive int, got {n_pieces!r}")
     solid = tile_solid(mesh, V, thickness_mm, size_mm, clearance_mm)

@@ -55,10 +55,15 @@ COLOURINGS = ("orientation", "random", "none")
 
 
 # ----------------------------------------------------------------------------- inputs
-def vertices_array(mesh: TileMesh, V) -> np.ndarray:
-    """``V`` as an (n, 2) float64 ndarray of ``mesh``'s size (rest positions if None)."""
+def vertices_array(mesh: TileMesh, V, group: GroupSpec | None = None) -> np.ndarray:
+    """``V`` as an (n, 2) float64 ndarray of ``mesh``'s size.
+
+    Left out (None): the rest positions, mapped by ``group.linear`` for a deformed group
+    (the rest tile of that group).
+    """
     if V is None:
-        return np.asarray(mesh.vertices, dtype=np.float64)
+        V = np.asarray(mesh.vertices, dtype=np.float64)
+        return V if group is None or not group.is_deformed else V @ group.linear.T
     if hasattr(V, "detach"):
         V = V.detach().cpu().numpy()
     V = np.asarray(V, dtype=np.float64)
@@ -373,7 +378,7 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         RGB, float32 in [0, 1] or uint8.
     """
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     tex = texture_tensor(texture)
     H, W = (size, size) if np.ndim(size) == 0 else tuple(size)
     if not all(isinstance(s, (int, np.integer)) and s > 0 for s in (H, W)):
@@ -485,7 +490,7 @@ def plot_tile(ax, mesh: TileMesh, group: GroupSpec | str, V=None, show_mesh: boo
     import matplotlib.pyplot as plt
 
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     P = V[mesh.boundary_loop]
     ax.fill(P[:, 0], P[:, 1], color=PALETTE[7], alpha=0.35, lw=0, zorder=0)
     if show_mesh:
@@ -554,7 +559,7 @@ def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int =
     from matplotlib.collections import PolyCollection
 
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     maps = shown_maps(tile_copies(group, V, rings), phi)
     P = V[mesh.boundary_loop]
     polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]

@@ -219,6 +219,16 @@ def test_pictures_and_exports_of_a_deformed_tiling(tmp_path):
     assert len(paths) == len(maps)
     pieces = ex.tiling_pieces(mesh, V, d, n_pieces=3, thickness_mm=2.0, size_mm=20.0)
     assert len(pieces) == 3 and all(p.n_open_edges == 0 for p in pieces)
+    # left out, the tile is the deformed group's rest tile
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    coll = T.plot_tiling(ax, mesh, d, rings=0)
+    rest = mesh.vertices @ d.linear.T
+    np.testing.assert_allclose(coll.get_paths()[0].vertices[:len(mesh.boundary_loop)],
+                               rest[mesh.boundary_loop], atol=1e-12)
+    assert ek.check_tile(mesh, d, rest).ok
+    plt.close(fig)
 
 
 # ----------------------------------------------------------------------- weight range
