@@ -1,6 +1,8 @@
 """Pictures of the tiling: copies of the textured tile, coloured as in Escher's prints.
 
-Frames: the tile ``V`` lives in the group's canonical frame (y up).  The optimisation's
+Frames: the tile ``V`` lives in the group's frame (y up): the canonical one, or for a
+deformed group (:meth:`GroupSpec.deformed`, e.g. ``ek.load_run(d).group``) the canonical
+frame mapped by ``group.linear``.  The optimisation's
 global rotation ``phi`` is applied to the whole tiling, so copy ``k`` as shown is
 ``R(phi) (A_k v + t_k)`` with ``[A_k | t_k]`` from :func:`escherkit.tile_copies`.
 Images are (H, W, 3) arrays, row 0 on top.
@@ -53,10 +55,15 @@ COLOURINGS = ("proper", "orientation", "random", "none")
 
 
 # ----------------------------------------------------------------------------- inputs
-def vertices_array(mesh: TileMesh, V) -> np.ndarray:
-    """``V`` as an (n, 2) float64 ndarray of ``mesh``'s size (rest positions if None)."""
+def vertices_array(mesh: TileMesh, V, group: GroupSpec | None = None) -> np.ndarray:
+    """``V`` as an (n, 2) float64 ndarray of ``mesh``'s size.
+
+    Left out (None): the rest positions, mapped by ``group.linear`` for a deformed group
+    (the rest tile of that group).
+    """
     if V is None:
-        return np.asarray(mesh.vertices, dtype=np.float64)
+        V = np.asarray(mesh.vertices, dtype=np.float64)
+        return V if group is None or not group.is_deformed else V @ group.linear.T
     if hasattr(V, "detach"):
         V = V.detach().cpu().numpy()
     V = np.asarray(V, dtype=np.float64)
@@ -626,7 +633,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     ----------
     mesh : TileMesh
     V : (n, 2) array or tensor
-        The tile in the group's canonical frame (e.g. ``OrbifoldTutte(mesh, group)()``).
+        The tile in the group's frame (e.g. ``OrbifoldTutte(mesh, group)()``, or a
+        deformed group's tile ``OrbifoldTutte(mesh, group.base)() @ group.linear.T``).
     texture : (C, Ht, Wt) array or tensor
         Values in [0, 1], C = 1 (greyscale, the paper's default) or 3.
     group : GroupSpec or str
@@ -666,7 +674,7 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         RGB, float32 in [0, 1] or uint8.
     """
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     tex = texture_tensor(texture)
     H, W = (size, size) if np.ndim(size) == 0 else tuple(size)
     if not all(isinstance(s, (int, np.integer)) and s > 0 for s in (H, W)):
@@ -779,7 +787,7 @@ def plot_tile(ax, mesh: TileMesh, group: GroupSpec | str, V=None, show_mesh: boo
     import matplotlib.pyplot as plt
 
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     P = V[mesh.boundary_loop]
     ax.fill(P[:, 0], P[:, 1], color=PALETTE[7], alpha=0.35, lw=0, zorder=0)
     if show_mesh:
@@ -849,7 +857,7 @@ def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int =
     from matplotlib.collections import PolyCollection
 
     group = get_group(group)
-    V = vertices_array(mesh, V)
+    V = vertices_array(mesh, V, group)
     canonical = tile_copies(group, V, rings)
     maps = shown_maps(canonical, phi)
     P = V[mesh.boundary_loop]
