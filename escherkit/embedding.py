@@ -11,6 +11,7 @@ factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -25,6 +26,8 @@ from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
+#: Largest ratio of weight magnitudes that :meth:`TutteSystem.solve` accepts.
+MAX_WEIGHT_RATIO = 1e12
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -35,6 +38,9 @@ def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
 def theta_from_weights(w) -> np.ndarray:
     """Inverse of :func:`weights_from_theta`; ``w`` must lie strictly in (0.05, 0.95)."""
     w = np.asarray(w, dtype=np.float64)
+    if not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be finite numbers in ({W_MIN}, {W_MIN + W_SPAN}), got "
+                         f"{int(np.sum(~np.isfinite(w)))} NaN or inf")
     if np.any(w <= W_MIN) or np.any(w >= W_MIN + W_SPAN):
         raise ValueError(f"weights must lie in ({W_MIN}, {W_MIN + W_SPAN}), got "
                          f"[{w.min():.4g}, {w.max():.4g}]")
@@ -50,7 +56,16 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     barely moves).  ``smooth=True``: a smooth random field over the tile - a few random
     plane waves of a pull along the edge direction, an anisotropic stretch and a level -
     which bends the tile into Escher-like shapes.  Reproducible from ``seed``.
+    ``std`` must be finite and >= 0, ``modes`` (plane waves per field) a positive int.
     """
+    if not isinstance(mesh, TileMesh):
+        raise ValueError(f"mesh: expected a TileMesh (escherkit.make_mesh), got "
+                         f"{type(mesh).__name__}")
+    if isinstance(std, bool) or not isinstance(std, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(std) and std >= 0):
+        raise ValueError(f"std: expected a finite number >= 0, got {std!r}")
+    if isinstance(modes, bool) or not isinstance(modes, (int, np.integer)) or modes < 1:
+        raise ValueError(f"modes: expected a positive int, got {modes!r}")
     rng = np.random.default_rng(seed)
     if not smooth:
         return torch.as_tensor(std * rng.standard_normal(mesh.n_edges))
@@ -320,12 +335,44 @@ class TutteSystem:
         data = self.const + self.coef @ np.asarray(w, dtype=np.float64)
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(2 * self.n, 2 * self.n))
 
+    def check_weights(self, w) -> np.ndarray:
+        """``w`` as an (E,) float64 array, or a ValueError: real, finite, non-zero, and
+        ``max|w| / min|w| <= MAX_WEIGHT_RATIO`` (1e12; beyond it the factorisation needs
+        pivoting that takes seconds and the solution loses all accuracy)."""
+        arr = np.asarray(w)
+        if arr.dtype == bool or np.iscomplexobj(arr) or not (
+                np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"w: expected real weights, got dtype {arr.dtype}")
+        arr = arr.astype(np.float64)
+        if arr.shape != (self.n_edges,):
+            raise ValueError(f"w: expected shape ({self.n_edges},), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"w: expected finite weights, got {int(np.sum(~np.isfinite(arr)))} "
+                             "NaN or inf")
+        mag = np.abs(arr)
+        lo, hi = float(mag.min()), float(mag.max())
+        if lo == 0.0:
+            raise ValueError(f"w: expected non-zero weights, got {int(np.sum(mag == 0))} zeros")
+        if hi / lo > MAX_WEIGHT_RATIO:
+            raise ValueError(f"w: expected max|w| / min|w| <= {MAX_WEIGHT_RATIO:.0e}, got "
+                             f"{hi / lo:.3g} (|w| in [{lo:.3g}, {hi:.3g}])")
+        return arr
+
     def factorize(self, w: np.ndarray) -> Factorization:
-        """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve."""
-        return Factorization(self, np.asarray(w, dtype=np.float64))
+        """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve.
+
+        ``w`` is checked by :meth:`check_weights`; a singular ``A(w)`` is a ValueError."""
+        w = self.check_weights(w)
+        try:
+            return Factorization(self, w)
+        except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            raise ValueError(f"the Tutte system is singular for these weights ({exc}); "
+                             "weights of one sign (all > 0) give a unique solution") from None
 
     def solve(self, w: np.ndarray) -> np.ndarray:
-        """Vertex positions (n, 2) for weights ``w`` (E,) of any sign (no validity check)."""
+        """Vertex positions (n, 2) for weights ``w`` (E,) of any sign (no validity check
+        of the tile).  ``w`` must be finite and non-zero with ``max|w| / min|w| <= 1e12``
+        (:meth:`check_weights`); ValueError otherwise or when ``A(w)`` is singular."""
         return self.factorize(w).solve().reshape(self.n, 2)
 
     # ---------------------------------------------------------------- residuals
@@ -478,6 +525,9 @@ class OrbifoldTutte(torch.nn.Module):
 
     def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto"):
         super().__init__()
+        if not isinstance(mesh, TileMesh):
+            raise ValueError(f"mesh: expected a TileMesh (escherkit.make_mesh), got "
+                             f"{type(mesh).__name__}")
         group = get_group(group)
         if laplacian not in ("auto", "directed", "symmetric"):
             raise ValueError("laplacian must be 'auto', 'directed' or 'symmetric', "
@@ -509,9 +559,14 @@ class OrbifoldTutte(torch.nn.Module):
         if not isinstance(theta, torch.Tensor):
             raise ValueError(f"theta must be a torch.Tensor of shape ({E},) or (B, {E}), "
                              f"got {type(theta).__name__}")
+        if not theta.dtype.is_floating_point or theta.is_complex():
+            raise ValueError(f"theta must be a real floating tensor, got dtype {theta.dtype}")
         if theta.dim() not in (1, 2) or theta.shape[-1] != E:
             raise ValueError(f"theta must have shape ({E},) or (B, {E}), "
                              f"got {tuple(theta.shape)}")
+        if theta.dim() == 2 and theta.shape[0] == 0:
+            raise ValueError(f"theta: expected a batch of at least one row, got shape "
+                             f"{tuple(theta.shape)}")
         if not torch.isfinite(theta).all():
             raise ValueError("theta must be finite, got NaN or inf entries")
         device = theta.device

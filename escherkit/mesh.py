@@ -9,6 +9,9 @@ import numpy as np
 from .groups import GroupSpec, get_group
 
 MIN_RESOLUTION = 3
+#: Largest ``resolution`` make_mesh accepts (hexagonal tiles then have about 200k faces
+#: and a solve takes seconds; the paper uses 40).
+MAX_RESOLUTION = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +47,30 @@ class TileMesh:
     edges: np.ndarray
     group: str
     resolution: int
+
+    def __post_init__(self):
+        V, F = self.vertices, self.faces
+        if not isinstance(V, np.ndarray) or V.ndim != 2 or V.shape[1:] != (2,) or \
+                not np.issubdtype(V.dtype, np.floating):
+            raise ValueError(f"vertices: expected an (n, 2) float ndarray, got "
+                             f"{getattr(V, 'shape', type(V).__name__)}")
+        if not np.all(np.isfinite(V)):
+            raise ValueError("vertices: expected finite positions, got NaN or inf")
+        if not isinstance(F, np.ndarray) or F.ndim != 2 or F.shape[1:] != (3,) or \
+                not np.issubdtype(F.dtype, np.integer):
+            raise ValueError(f"faces: expected an (m, 3) integer ndarray, got "
+                             f"{getattr(F, 'shape', type(F).__name__)}")
+        if len(F) and (F.min() < 0 or F.max() >= len(V)):
+            raise ValueError(f"faces: expected indices in [0, {len(V)}), got "
+                             f"[{F.min()}, {F.max()}]")
+        a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+        area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (
+            c[:, 0] - a[:, 0])
+        bad = int(np.sum(area <= 0))
+        if bad:
+            raise ValueError(f"faces: expected counter-clockwise triangles (positive area "
+                             f"at the rest positions), got {bad} of {len(F)} clockwise or "
+                             "degenerate")
 
     @property
     def n_vertices(self) -> int:
@@ -178,6 +205,9 @@ def segments_for(group: GroupSpec | str, resolution: int) -> int:
     if resolution < MIN_RESOLUTION:
         raise ValueError(f"resolution for group {group.name} must be at least "
                          f"{MIN_RESOLUTION} vertices per side, got {resolution}")
+    if resolution > MAX_RESOLUTION:
+        raise ValueError(f"resolution for group {group.name} must be at most "
+                         f"{MAX_RESOLUTION} vertices per side, got {resolution}")
     k = int(resolution) - 1
     if len(_shape_corners(group.corners)) != len(group.corners) and k % 2:
         k += 1  # a side whose halves are paired needs a vertex at its midpoint
@@ -194,7 +224,7 @@ def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
     resolution : int
         Vertices per side of the basic shape (the paper uses a 40 x 40 grid).  Groups
         that pair the two halves of a side need an odd count; an even request is rounded
-        up by one.  At least 3.
+        up by one.  At least 3, at most 256 (``MAX_RESOLUTION``).
 
     Returns
     -------

@@ -21,7 +21,9 @@ import dataclasses
 import io
 import json
 import math
+import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,12 +35,103 @@ from .checks import TileReport, check_tile, tile_copies
 from .embedding import OrbifoldTutte
 from .groups import get_group
 from .groups import isometry as iso
-from .mesh import make_mesh
+from .mesh import MAX_RESOLUTION, make_mesh
 from .render import Camera, frame_tile, random_similarity, render_tiles
+from .runfolder import (
+    RunExistsError,
+    RunFolderError,
+    RunLock,
+    config_json,
+    load_pt,
+    mark_complete,
+    mark_incomplete,
+    read_config_dict,
+)
 
 CHECKPOINT = "checkpoint.pt"
+#: What a checkpoint holds (plain types and tensors only: it loads with weights_only=True).
+CHECKPOINT_KEYS = ("step", "theta", "phi", "texture_logits", "optimizer", "generator",
+                   "history", "config")
 #: Guidance kinds with a target picture: rendered in a fixed window scaled to its mask.
 TARGET_KINDS = ("image", "composite")
+
+
+LAPLACIANS = ("auto", "directed", "symmetric")
+#: Upper limits of the size fields of OptimizeConfig (memory and time grow with them: a
+#: render of 2048^2 pixels in a batch of 64 needs tens of GB).
+LIMITS = {"mesh_resolution": MAX_RESOLUTION, "render_size": 2048, "batch_size": 64,
+          "texture_size": 4096, "split": 16, "checkpoint_every": 10**9}
+
+
+def check_device(device) -> str:
+    """``device`` if it is ``"auto"`` or a torch device string (e.g. "cpu", "cuda:0"), else
+    a ValueError.  Whether the device exists on this machine is checked by
+    :func:`resolve_device`."""
+    if not isinstance(device, str):
+        raise ValueError(f"device must be a string such as 'auto', 'cpu' or 'cuda', got "
+                         f"{device!r}")
+    if device == "auto":
+        return device
+    try:
+        torch.device(device)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N' (a torch device), "
+                         f"got {device!r}") from None
+    return device
+
+
+def resolve_device(device: str) -> torch.device:
+    """The torch device a run uses: ``"auto"`` is CUDA when available, else the CPU.
+
+    Raises ValueError for a CUDA (or MPS) device that this machine does not have.
+    """
+    check_device(device)
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} was asked for, but CUDA is not available on "
+                             "this machine; use device 'cpu' or 'auto'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: this machine has "
+                             f"{torch.cuda.device_count()} CUDA device(s)")
+    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None)
+                                    and torch.backends.mps.is_available()):
+        raise ValueError(f"device {device!r} was asked for, but MPS is not available")
+    elif dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device {device!r}: expected 'auto', 'cpu', 'cuda' or 'mps'")
+    return dev
+
+
+def _check_guidance_spec(spec, check_files: bool) -> None:
+    """Check ``OptimizeConfig.guidance`` (its kind, and its target or prompt)."""
+    kinds = ("image", "composite", "sds")
+    if not isinstance(spec, dict) or "kind" not in spec:
+        raise ValueError(f"guidance must be a dict with a 'kind', got {spec!r}")
+    kind = spec["kind"]
+    if kind in TARGET_KINDS:
+        target = spec.get("target")
+        if not isinstance(target, (str, os.PathLike)) or not os.fspath(target):
+            raise ValueError(f"guidance {kind!r} needs a 'target': a shipped target name or "
+                             f"an image file, got {target!r}")
+        if check_files:
+            from .guidance.image_target import target_names
+
+            if os.fspath(target) not in target_names() and not \
+                    Path(target).expanduser().is_file():
+                raise ValueError(f"target: expected a shipped target name in "
+                                 f"{target_names()} or an existing image file, got "
+                                 f"{os.fspath(target)!r}")
+    elif kind == "sds":
+        prompt = spec.get("prompt")
+        ok = isinstance(prompt, str) or (isinstance(prompt, list) and prompt and all(
+            isinstance(p, str) for p in prompt))
+        if not ok:
+            raise ValueError(f"guidance 'sds' needs a 'prompt': a string or a list of "
+                             f"strings, got {prompt!r}")
+    elif not isinstance(kind, str):  # other kinds are checked by make_guidance
+        raise ValueError(f"unknown guidance kind {kind!r}; expected one of {kinds}")
 
 
 @dataclass
@@ -51,6 +144,15 @@ class OptimizeConfig:
     ``{"kind": "image", "target": "bird"}``, ``{"kind": "composite", "target": "bird"}``
     (the picture alone must match the target on a plain background) or
     ``{"kind": "sds", "prompt": "A dolphin"}``.
+
+    Every field is checked when the config is made (ValueError naming the field, what was
+    expected and what was given).  Limits: ``mesh_resolution`` <= 256 (``make_mesh``),
+    ``render_size`` <= 2048, ``batch_size`` <= 64, ``texture_size`` <= 4096, ``split``
+    <= 16; learning rates finite and > 0; ``seed`` an int in [0, 2**63 - 8).  ``device``
+    is ``"auto"`` (default: CUDA when available, else the CPU; stored as "auto", so a run
+    folder resumes on another machine), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.  A
+    ``target`` must be a shipped name or an existing file (``check_files=False`` skips
+    that, e.g. to redraw a run whose target picture is elsewhere).
     """
 
     group: str = "632"
@@ -74,20 +176,39 @@ class OptimizeConfig:
     laplacian: str = "auto"
     seed: int = 0
     checkpoint_every: int = 200
-    device: str = "cpu"
+    device: str = "auto"
 
-    def __post_init__(self):
+    check_files: dataclasses.InitVar[bool] = True
+
+    def __post_init__(self, check_files: bool = True):
         get_group(self.group)  # raises for an unknown name
-        for name in ("mesh_resolution", "render_size", "batch_size", "texture_size", "split"):
+        for name, cap in LIMITS.items():
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
-        if not isinstance(self.steps, int) or self.steps < 0:
+            if v > cap:
+                raise ValueError(f"{name} must be at most {cap}, got {v}")
+        if not isinstance(self.steps, int) or isinstance(self.steps, bool) or self.steps < 0:
             raise ValueError(f"steps must be a non-negative int, got {self.steps!r}")
-        if not 0.0 <= self.texture_drop <= 1.0:
-            raise ValueError(f"texture_drop must lie in [0, 1], got {self.texture_drop}")
-        if not isinstance(self.guidance, dict) or "kind" not in self.guidance:
-            raise ValueError(f"guidance must be a dict with a 'kind', got {self.guidance!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or \
+                not 0 <= self.seed < 2**63 - 8:
+            raise ValueError(f"seed must be an int in [0, 2**63 - 8), got {self.seed!r}")
+        for name in ("lr_theta", "lr_texture", "lr_phi"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if isinstance(self.texture_drop, bool) or not isinstance(self.texture_drop, (
+                int, float)) or not 0.0 <= self.texture_drop <= 1.0:
+            raise ValueError(f"texture_drop must lie in [0, 1], got {self.texture_drop!r}")
+        for name in ("rgb", "random_background", "equal_learning_rates", "augment",
+                     "optimize_geometry", "internal_symmetry"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.laplacian not in LAPLACIANS:
+            raise ValueError(f"laplacian must be one of {LAPLACIANS}, got {self.laplacian!r}")
+        check_device(self.device)
+        _check_guidance_spec(self.guidance, check_files)
 
     @property
     def channels(self) -> int:
@@ -97,16 +218,23 @@ class OptimizeConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> OptimizeConfig:
+    def from_dict(cls, d: dict, check_files: bool = True) -> OptimizeConfig:
+        """The config of a dict from :meth:`to_dict` (or config.json: its ``"format"`` key
+        is dropped).  ``check_files=False``: do not require the target file to exist."""
+        if not isinstance(d, dict):
+            raise ValueError(f"config: expected a dict, got {type(d).__name__}")
+        d = {k: v for k, v in d.items() if k != "format"}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"unknown config keys {sorted(unknown)}; expected {sorted(names)}")
-        return cls(**d)
+        return cls(**d, check_files=check_files)
 
     def differences(self, other: OptimizeConfig, ignore=("steps", "checkpoint_every",
                                                           "device")) -> dict:
         a, b = self.to_dict(), other.to_dict()
+        for x in (a, b):  # whether weights may be downloaded does not change a run
+            x["guidance"] = {k: v for k, v in x["guidance"].items() if k != "local_files_only"}
         return {k: (a[k], b[k]) for k in a if k not in ignore and a[k] != b[k]}
 
 
@@ -171,8 +299,10 @@ class TileOptimizer:
     """
 
     def __init__(self, config: OptimizeConfig, guidance=None):
+        if not isinstance(config, OptimizeConfig):
+            raise ValueError(f"config: expected an OptimizeConfig, got {type(config).__name__}")
         self.config = cfg = config
-        self.device = torch.device(cfg.device)
+        self.device = resolve_device(cfg.device)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.group = get_group(cfg.group)
         self.mesh = make_mesh(self.group, cfg.mesh_resolution)
@@ -242,23 +372,26 @@ class TileOptimizer:
         copies = len(self.sym_maps) if self.sym_maps is not None else 1
         return math.sqrt(self.group.area * copies / max(frac, 1e-3))
 
-    def cameras(self, V: torch.Tensor) -> Camera:
+    def cameras(self, V: torch.Tensor, faces: torch.Tensor | None = None) -> Camera:
+        """Cameras of one batch.  ``faces`` (a sub-tile of ``split``): frame those faces'
+        vertices alone (the part fills the picture as the whole tile does)."""
         cfg = self.config
         B, S = cfg.batch_size, cfg.render_size
         phi = self.phi.to(device=self.device, dtype=torch.float32).expand(B)
+        Vs = self._shown(V.detach())[0]
+        if faces is not None:
+            Vs = Vs[torch.unique(faces.to(Vs.device))]
         if self._window is not None:
             # a fixed window: the target's mask covers the tile's area, centred on the tile
             scale = torch.full((B,), 2.0 / self._window, dtype=torch.float32,
                                device=self.device)
-            Vs = self._shown(V.detach())[0]
             centre = Vs.to(torch.float32).mean(dim=0)
             R = torch.stack([torch.stack([torch.cos(phi), -torch.sin(phi)], -1),
                              torch.stack([torch.sin(phi), torch.cos(phi)], -1)], -2)
             t = -scale[:, None] * (R @ centre.to(self.device))
             cam = Camera(phi=phi, scale=scale, translation=t)
         else:
-            cam = frame_tile(self._shown(V.detach())[0].to(torch.float32), S, S, margin=0.02,
-                             phi=phi)
+            cam = frame_tile(Vs.to(torch.float32), S, S, margin=0.02, phi=phi)
         if cfg.augment:
             cam = random_similarity(cam, self.generator, max_rotation=0.0 if
                                     cfg.guidance.get("kind") in TARGET_KINDS else math.pi / 8,
@@ -270,7 +403,7 @@ class TileOptimizer:
         Vs, F, uv = self._shown(V)
         if faces is not None:
             F = faces
-        cam = self.cameras(V)
+        cam = self.cameras(V, faces)
         B, C = cfg.batch_size, cfg.channels
         if background is None:
             if cfg.random_background:
@@ -350,7 +483,14 @@ class TileOptimizer:
         gens = [g for g in self.guidances
                 if isinstance(getattr(g, "generator", None), torch.Generator)]
         for g, s in zip(gens, state.get("guidance_generators", [])):
-            g.generator.set_state(s)
+            try:
+                g.generator.set_state(s)
+            except (RuntimeError, TypeError, ValueError):
+                # saved on another kind of device (a CUDA generator's state does not fit a
+                # CPU one): the run goes on with a fresh stream, no longer bit-exact
+                warnings.warn(f"the guidance's random state in the checkpoint does not fit "
+                              f"a {g.generator.device} generator (saved on another device); "
+                              "resuming with a fresh random stream", stacklevel=2)
 
 
 @dataclass
@@ -398,7 +538,10 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     report = check_tile(opt.mesh, opt.group, V)
     if not report.ok:
         raise RuntimeError(f"refusing to save an invalid tile: {report}")
-    atomic_write_text(run_dir / "config.json", json.dumps(opt.config.to_dict(), indent=2))
+    # until result.json is written the folder is marked incomplete (a run killed while
+    # saving is not taken for a finished one)
+    mark_incomplete(run_dir, f"saving the results of step {opt.step_count}")
+    atomic_write_text(run_dir / "config.json", config_json(opt.config.to_dict()))
     atomic_torch_save({"theta": opt.embedding.theta.detach().clone(),
                         "phi": opt.phi.detach().clone(),
                         "texture_logits": opt.texture_logits.detach().cpu().clone()},
@@ -419,6 +562,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
                "overlap": report.overlap, "gap": report.gap,
                "final_loss": opt.history[-1]["loss"] if opt.history else None}
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
+    mark_complete(run_dir)
     return OptimizeResult(opt.mesh, opt.group, V, phi, opt.embedding.theta.detach().numpy(),
                           tex, list(opt.history), report, run_dir, opt.config)
 
@@ -463,30 +607,87 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         In Jupyter, redraw a live view of the tile and its tiling every N steps (0: off).
 
     A KeyboardInterrupt saves a checkpoint (when ``out_dir`` is set) before it stops.
+
+    Run folders are data (:mod:`escherkit.runfolder`): the checkpoint loads with
+    ``torch.load(weights_only=True)`` (a crafted or corrupt file is refused with
+    RunFolderError), a second run writing into the same ``out_dir`` at the same time is
+    refused (the lock ``.escherkit.lock``; one left by a dead process is taken over),
+    the folder holds ``INCOMPLETE`` until every result is written, and a ``config.json``
+    that escherkit did not write is refused, never overwritten (even with
+    ``overwrite=True``).
     """
+    opt = TileOptimizer(config, guidance)
+    if out_dir is None:
+        _run_steps(opt, None, callback, progress, preview_every)
+    else:
+        run_dir = Path(out_dir)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise NotADirectoryError(f"out_dir: expected a folder, got the file {run_dir}")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with RunLock(run_dir):
+            _prepare_run_dir(opt, run_dir, resume, overwrite)
+            _run_steps(opt, run_dir, callback, progress, preview_every)
+            atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
+            return save_result(opt, run_dir)
+    with torch.no_grad():
+        V = opt.vertices().detach().cpu().numpy()
+        tex = opt.texture().detach().cpu().numpy()
+    return OptimizeResult(opt.mesh, opt.group, V, float(opt.phi.detach()),
+                          opt.embedding.theta.detach().numpy(), tex, list(opt.history),
+                          check_tile(opt.mesh, opt.group, V), None, opt.config)
+
+
+def load_checkpoint(path) -> dict:
+    """The state dict saved in a checkpoint.pt, read safely (see
+    :func:`escherkit.runfolder.load_pt`: no code runs; RunFolderError for a corrupt,
+    truncated or crafted file)."""
+    state = load_pt(path, "checkpoint", required=CHECKPOINT_KEYS)
+    if not isinstance(state["config"], dict):
+        raise RunFolderError(f"checkpoint {path}: expected a config dict, got "
+                             f"{type(state['config']).__name__}")
+    return state
+
+
+def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite: bool):
+    """Resume from, or start afresh in, ``run_dir`` (held under its lock)."""
+    config = opt.config
+    ckpt = run_dir / CHECKPOINT
+    read_config_dict(run_dir)  # refuses a config.json that escherkit did not write
+    if resume:
+        if not ckpt.exists():
+            raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}")
+        state = load_checkpoint(ckpt)
+        try:
+            saved = OptimizeConfig.from_dict(state["config"], check_files=False)
+        except (TypeError, ValueError) as exc:
+            raise RunFolderError(f"checkpoint {ckpt}: its config is not valid ({exc})") \
+                from None
+        diff = config.differences(saved)
+        if diff:
+            listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
+                                diff.items())
+            raise ValueError(f"refusing to resume {run_dir} with a different config "
+                             f"({listing}); use a new out_dir or the saved config")
+        try:
+            opt.load_state_dict(state)
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as exc:
+            raise RunFolderError(f"checkpoint {ckpt} does not fit this run "
+                                 f"({type(exc).__name__}: {str(exc)[:200]})") from None
+    elif ckpt.exists() and not overwrite:
+        raise RunExistsError(
+            f"{run_dir} holds a run already; pass resume=True to continue it, overwrite=True "
+            "to start afresh, or choose another out_dir",
+            cli_message=f"{run_dir} holds a run already; add --resume to continue it, "
+                        "--overwrite to start afresh, or choose another --out")
+    mark_incomplete(run_dir, f"run in progress (started at step {opt.step_count})")
+    atomic_write_text(run_dir / "config.json", config_json(config.to_dict()))
+
+
+def _run_steps(opt: TileOptimizer, run_dir, callback, progress, preview_every) -> None:
+    """Step until ``config.steps``, checkpointing into ``run_dir`` (None: nowhere)."""
     from tqdm.auto import tqdm
 
-    opt = TileOptimizer(config, guidance)
-    run_dir = Path(out_dir) if out_dir is not None else None
-    if run_dir is not None:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        ckpt = run_dir / CHECKPOINT
-        if resume:
-            if not ckpt.exists():
-                raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}")
-            state = torch.load(ckpt, weights_only=False)
-            diff = config.differences(OptimizeConfig.from_dict(state["config"]))
-            if diff:
-                listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
-                                    diff.items())
-                raise ValueError(f"refusing to resume {run_dir} with a different config "
-                                 f"({listing}); use a new out_dir or the saved config")
-            opt.load_state_dict(state)
-        elif ckpt.exists() and not overwrite:
-            raise FileExistsError(f"{run_dir} holds a run already; pass resume=True to "
-                                  "continue it, overwrite=True to start afresh, or choose another "
-                                  "out_dir")
-        atomic_write_text(run_dir / "config.json", json.dumps(config.to_dict(), indent=2))
+    config = opt.config
     view = LiveView(opt) if preview_every else None
     bar = tqdm(total=config.steps, initial=opt.step_count, disable=not progress,
                desc=f"{config.group}")
@@ -505,19 +706,10 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         if run_dir is not None:
             atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
             print(f"interrupted at step {opt.step_count}; checkpoint saved, resume with "
-                  f"optimize(..., out_dir={str(run_dir)!r}, resume=True)")
+                  f"optimize(..., out_dir={str(run_dir)!r}, resume=True) or --resume")
         raise
     finally:
         bar.close()
-    if run_dir is not None:
-        atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
-        return save_result(opt, run_dir)
-    with torch.no_grad():
-        V = opt.vertices().detach().cpu().numpy()
-        tex = opt.texture().detach().cpu().numpy()
-    return OptimizeResult(opt.mesh, opt.group, V, float(opt.phi.detach()),
-                          opt.embedding.theta.detach().numpy(), tex, list(opt.history),
-                          check_tile(opt.mesh, opt.group, V), None, opt.config)
 
 
 class LiveView:

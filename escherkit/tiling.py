@@ -51,6 +51,11 @@ PAPER = "#f7f4ee"
 
 COLOURINGS = ("orientation", "random", "none")
 
+#: Largest picture (and largest tile image) drawn, in pixels: 8192 x 8192.
+MAX_PIXELS = 1 << 26
+#: Most copies of the tile that one tiling picture places.
+MAX_COPIES = 20000
+
 
 # ----------------------------------------------------------------------------- inputs
 def vertices_array(mesh: TileMesh, V) -> np.ndarray:
@@ -241,7 +246,14 @@ def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float, pad: i
     ppu = float(pixels_per_unit)
     if not ppu > 0:
         raise ValueError(f"pixels_per_unit: expected a positive number, got {pixels_per_unit}")
+    if not math.isfinite(ppu):
+        raise ValueError(f"pixels_per_unit: expected a finite number, got {pixels_per_unit}")
     lo, hi = V.min(axis=0), V.max(axis=0)
+    fw, fh = (hi[0] - lo[0]) * ppu + 2 * pad, (hi[1] - lo[1]) * ppu + 2 * pad
+    if fw * fh > MAX_PIXELS:
+        raise ValueError(f"pixels_per_unit: the tile would be rendered at {fw:.0f} x {fh:.0f} "
+                         f"pixels (at most {MAX_PIXELS}); got {pixels_per_unit} pixels per "
+                         "unit (in tiling_image: the extent is too small for the size)")
     w = int(math.ceil((hi[0] - lo[0]) * ppu)) + 2 * pad
     h = int(math.ceil((hi[1] - lo[1]) * ppu)) + 2 * pad
     origin = np.array([lo[0] - pad / ppu, hi[1] + pad / ppu])
@@ -340,10 +352,11 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     phi : float
         Global rotation of the tiling in radians (the optimisation's ``phi``).
     size : int or (H, W)
-        Output size in pixels.
+        Output size in pixels, at most 8192 x 8192 (``MAX_PIXELS``) in all.
     rings : int, optional
         Rings of lattice cells of copies (see :func:`escherkit.tile_copies`); by default
-        just enough to cover the window.
+        just enough to cover the window.  At most ``MAX_COPIES`` (20000) copies are
+        placed: a huge extent or a very elongated size (aspect beyond about 10) is refused.
     colouring : {"orientation", "random", "none"}
         Tint per copy: by orientation class (:func:`orientation_classes`), a random
         palette colour, or none (the texture as it is).  A tint multiplies the texture's
@@ -373,19 +386,31 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     V = vertices_array(mesh, V)
     tex = texture_tensor(texture)
     H, W = (size, size) if np.ndim(size) == 0 else tuple(size)
-    if not all(isinstance(s, (int, np.integer)) and s > 0 for s in (H, W)):
+    if not all(isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s > 0
+               for s in (H, W)):
         raise ValueError(f"size: expected a positive int or (H, W), got {size!r}")
+    if H * W > MAX_PIXELS:
+        raise ValueError(f"size: expected at most {MAX_PIXELS} pixels (8192 x 8192), got "
+                         f"{H} x {W}")
     if dtype not in ("float32", "uint8"):
         raise ValueError(f"dtype: expected 'float32' or 'uint8', got {dtype!r}")
     phi = float(phi)
     # 1. window and copies
     extent = default_extent(group, V, phi, W / H) if extent is None else extent
     xmin, xmax, ymin, ymax = (float(e) for e in extent)
-    if not (xmax > xmin and ymax > ymin):
-        raise ValueError(f"extent: expected xmin < xmax and ymin < ymax, got {extent}")
+    if not (xmax > xmin and ymax > ymin) or not all(
+            math.isfinite(e) for e in (xmin, xmax, ymin, ymax)):
+        raise ValueError(f"extent: expected finite xmin < xmax and ymin < ymax, got {extent}")
     ppu = min(W / (xmax - xmin), H / (ymax - ymin))
     if rings is None:
         rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
+    if isinstance(rings, bool) or not isinstance(rings, (int, np.integer)) or rings < 0:
+        raise ValueError(f"rings: expected an int >= 0, got {rings!r}")
+    copies = group.copies_per_cell * (2 * int(rings) + 1) ** 2
+    if copies > MAX_COPIES:
+        raise ValueError(f"the window needs {rings} rings of lattice cells, {copies} copies "
+                         f"of the tile (at most {MAX_COPIES}): choose a smaller extent, fewer "
+                         "rings or a less elongated size")
     maps = shown_maps(tile_copies(group, V, rings), phi)
     tints = copy_colours(maps, colouring, palette, seed)
     # 2. the tile once

@@ -34,6 +34,12 @@ from .base import Guidance, GuidanceOutput, check_images
 
 __all__ = ["ImageTargetGuidance", "load_target", "mask_from_image", "target_names"]
 
+#: Pictures wider or taller are box-reduced to this side (renders are far smaller).
+MAX_TARGET_SIDE = 1024
+#: Larger picture files are refused (their decoding alone takes GBs).
+MAX_TARGET_PIXELS = 1 << 26
+#: Targets must have at least this many pixels per side.
+MIN_TARGET_SIDE = 8
 TARGETS_DIR = Path(__file__).resolve().parent.parent / "data" / "targets"
 
 
@@ -77,6 +83,14 @@ def _as_chw(x, what: str) -> torch.Tensor:
     return t
 
 
+def _reduce(x: torch.Tensor, side: int) -> torch.Tensor:
+    """(C, H, W) box-reduced by an integer factor to at most ``side`` pixels a side."""
+    f = math.ceil(max(x.shape[-2:]) / side)
+    if f <= 1:
+        return x
+    return torch.nn.functional.avg_pool2d(x[None], f, ceil_mode=True)[0]
+
+
 def load_target(name_or_path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor]:
     """Load a target picture and its mask.
 
@@ -96,7 +110,9 @@ def load_target(name_or_path: str | os.PathLike) -> tuple[torch.Tensor, torch.Te
     Raises
     ------
     ValueError
-        Neither a known name nor an existing file.
+        Neither a known name nor an existing image file, or an image of more than
+        ``MAX_TARGET_PIXELS`` (64 MP).  Pictures with a side above ``MAX_TARGET_SIDE``
+        (1024) are reduced by an integer box filter to at most that side.
     """
     from PIL import Image
 
@@ -106,11 +122,28 @@ def load_target(name_or_path: str | os.PathLike) -> tuple[torch.Tensor, torch.Te
         raise ValueError(
             f"expected a target name in {target_names()} or an image file, got {name!r}"
         )
-    with Image.open(path) as im:
+    try:
+        im = Image.open(path)
+    except (Image.UnidentifiedImageError, Image.DecompressionBombError, OSError) as exc:
+        raise ValueError(f"target: expected an image file (PNG), got {str(path)!r}, which "
+                         f"cannot be read as an image ({type(exc).__name__})") from None
+    with im:
+        w, h = im.size
+        if w * h > MAX_TARGET_PIXELS:
+            raise ValueError(f"target: expected at most {MAX_TARGET_PIXELS} pixels, got "
+                             f"{w} x {h} in {str(path)!r}")
         has_alpha = im.mode in ("RGBA", "LA", "PA") or "transparency" in im.info
         grey = im.mode in ("L", "LA", "1", "I", "I;16")
         mode = ("LA" if grey else "RGBA") if has_alpha else ("L" if grey else "RGB")
-        data = np.asarray(im.convert(mode))
+        try:
+            im = im.convert(mode)
+            factor = math.ceil(max(w, h) / MAX_TARGET_SIDE)
+            if factor > 1:  # a cheap box reduction (kornia's antialiased resize is slow)
+                im = im.reduce(factor)
+            data = np.asarray(im)
+        except (OSError, ValueError) as exc:  # a truncated or corrupt file
+            raise ValueError(f"target: cannot decode the image {str(path)!r} "
+                             f"({type(exc).__name__}: {exc})") from None
     t = _as_chw(data if data.ndim == 2 else np.moveaxis(data, -1, 0), "image")
     if has_alpha:
         return t[:-1].contiguous(), t[-1:].contiguous()
@@ -140,6 +173,9 @@ class ImageTargetGuidance(Guidance):
 
     Notes
     -----
+    Limits: a target has at least 8 pixels a side; one with a side above 1024 is reduced
+    by an integer box filter (cheap) to at most 1024.
+
     Call contract: ``images`` (B, C, H, W) float in [0, 1], C in {1, 3}, and
     ``alpha`` (B, 1, H, W) are both required. The target is resized to (H, W)
     with antialiasing and, for greyscale renders, turned to grey. Diagnostics:
@@ -169,8 +205,12 @@ class ImageTargetGuidance(Guidance):
                     f"expected mask of shape {(1, *image.shape[1:])} or {tuple(image.shape[1:])}, "
                     f"got {tuple(own_mask.shape)}"
                 )
+        if min(image.shape[-2:]) < MIN_TARGET_SIDE:
+            raise ValueError(f"target: expected at least {MIN_TARGET_SIDE} x "
+                             f"{MIN_TARGET_SIDE} pixels, got {tuple(image.shape[-2:])}")
         if own_mask is None:
             own_mask = mask_from_image(image)
+        image, own_mask = _reduce(image, MAX_TARGET_SIDE), _reduce(own_mask, MAX_TARGET_SIDE)
         if not bool((own_mask > 0.5).any()):
             raise ValueError(
                 f"the target mask is empty: expected some pixels > 0.5, "

@@ -38,11 +38,19 @@ def face_indices(faces, num_vertices: int, device: torch.device) -> Tensor:
     return faces
 
 
+#: Most pixels of one rendered image (8192 x 8192); a batch may hold 2 ** 27 in all.
+MAX_IMAGE_PIXELS = 1 << 26
+MAX_BATCH_PIXELS = 1 << 27
+
+
 def image_size(height, width) -> tuple[int, int]:
-    """Return (height, width) as positive Python ints."""
+    """Return (height, width) as positive Python ints, at most ``MAX_IMAGE_PIXELS`` in all."""
     for name, value in (("height", height), ("width", width)):
         if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
             raise ValueError(f"{name}: expected a positive int, got {value!r}")
+    if height * width > MAX_IMAGE_PIXELS:
+        raise ValueError(f"height x width: expected at most {MAX_IMAGE_PIXELS} pixels "
+                         f"(8192 x 8192), got {height} x {width}")
     return height, width
 
 

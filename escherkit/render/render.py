@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ._validate import batched_vertices, face_indices, image_size
+from ._validate import MAX_BATCH_PIXELS, batched_vertices, face_indices, image_size
 from .camera import Camera
 from .raster import BACKENDS, _rasterize_ids_nvdiffrast, pixel_centres, rasterize_ids
 from .silhouette import boundary_edges, coverage
@@ -135,7 +135,8 @@ def render_tiles(
     cameras : Camera
         Batch 1 or B; a batch-1 camera and (n, 2) vertices give B = 1.
     height, width : int
-        Output size H, W.
+        Output size H, W: at most 8192 x 8192 pixels an image and 2 ** 27 pixels in the
+        whole batch (ValueError beyond).
     background : float or Tensor, shape (C,), (B, C), or (B, C, H, W)
         Colour or image behind the tile (default black).
     backend : {"torch", "nvdiffrast"}
@@ -167,6 +168,9 @@ def render_tiles(
     for name, b in (("V", V.shape[0]), ("cameras", cameras.batch_size), ("texture", tex.shape[0])):
         if b not in (1, bsz):
             raise ValueError(f"{name}: expected batch 1 or {bsz}, got {b}")
+    if bsz * height * width > MAX_BATCH_PIXELS:
+        raise ValueError(f"batch x height x width: expected at most {MAX_BATCH_PIXELS} pixels "
+                         f"in all, got {bsz} x {height} x {width}")
 
     verts_px = cameras.to_pixels(V, height, width).expand(bsz, n, 2)  # step 1
     if backend == "torch":  # step 2

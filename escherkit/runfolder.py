@@ -1,0 +1,236 @@
+"""Run folders are data: safe loading, a writer's lock, a marker for unfinished runs.
+
+A run folder (``optimize(..., out_dir=...)``, ``escherkit escherize --out``) holds
+``config.json``, ``checkpoint.pt``, ``params.pt`` and pictures.  Opening one never runs
+code: ``.pt`` files are read with ``torch.load(weights_only=True)`` (tensors, numbers,
+strings and plain containers only), so a crafted pickle is refused.  While a run writes
+into a folder it holds ``.escherkit.lock`` (its process id and host); a second writer is
+refused, and a lock left by a process that has died is detected and taken over.  Until a
+run's results are all written the folder holds ``INCOMPLETE``; such a folder is not taken
+for a finished run.  A ``config.json`` that escherkit did not write is never overwritten.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from .atomic import atomic_write_text
+
+__all__ = [
+    "INCOMPLETE",
+    "LOCK",
+    "RUN_FORMAT",
+    "RunExistsError",
+    "RunFolderError",
+    "RunLock",
+    "is_finished",
+    "load_pt",
+    "read_config_dict",
+]
+
+#: Value of the ``"format"`` key that marks a config.json as written by escherkit.
+RUN_FORMAT = "escherkit-run/1"
+LOCK = ".escherkit.lock"
+INCOMPLETE = "INCOMPLETE"
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be used as asked (corrupt, foreign, locked, unfinished).
+
+    ``cli_message`` is the same message worded for the command line (flags instead of
+    Python arguments).
+    """
+
+    def __init__(self, message: str, cli_message: str | None = None):
+        super().__init__(message)
+        self.cli_message = cli_message or message
+
+
+class RunExistsError(RunFolderError, FileExistsError):
+    """The folder holds a run already, and neither resuming nor overwriting was asked."""
+
+
+# ------------------------------------------------------------------------------ loading
+def load_pt(path, what: str, required=()) -> dict:
+    """Read a ``.pt`` file of a run folder without running code from it.
+
+    Parameters
+    ----------
+    path : path
+        ``checkpoint.pt`` or ``params.pt``.
+    what : str
+        What the file is, for messages ("checkpoint", "parameters").
+    required : sequence of str
+        Keys the file's dict must hold.
+
+    Returns
+    -------
+    dict
+        On the CPU (``map_location="cpu"``), whatever device it was saved from.
+
+    Raises
+    ------
+    RunFolderError
+        The file is missing, truncated or corrupt, is not a dict with ``required``, or
+        holds objects other than tensors and plain containers (a pickle that would run
+        code is refused, never executed).
+    """
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise RunFolderError(f"{what} file not found: expected {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise RunFolderError(
+            f"refusing to load the {what} {path}: it holds objects other than tensors and "
+            f"plain containers, which could run code (torch.load weights_only=True: {first})"
+        ) from None
+    except Exception as exc:  # zip/EOF/runtime errors of a truncated or corrupt file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise RunFolderError(
+            f"cannot read the {what} {path}: the file is truncated or corrupt "
+            f"({type(exc).__name__}: {first[:200]})"
+        ) from None
+    if not isinstance(state, dict):
+        raise RunFolderError(f"{what} {path}: expected a dict, got {type(state).__name__}")
+    missing = [k for k in required if k not in state]
+    if missing:
+        raise RunFolderError(f"{what} {path}: expected keys {list(required)}, missing "
+                             f"{missing}")
+    return state
+
+
+def read_config_dict(run_dir) -> dict | None:
+    """The config dict stored in ``run_dir/config.json`` (``"format"`` key removed).
+
+    Returns ``None`` when there is no config.json.  Raises :class:`RunFolderError` for a
+    config.json that escherkit did not write (not JSON, not an object, or without the
+    ``"format": "escherkit-run/1"`` key and not a valid escherkit config either).
+    """
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        return None
+    foreign = (f"{path} was not written by escherkit (expected a JSON object with "
+               f'"format": "{RUN_FORMAT}"); refusing to use or overwrite it: choose another '
+               "output folder")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise RunFolderError(foreign) from None
+    if not isinstance(data, dict):
+        raise RunFolderError(foreign)
+    fmt = data.pop("format", None)
+    if fmt is not None and fmt != RUN_FORMAT:
+        raise RunFolderError(f"{path}: expected format {RUN_FORMAT!r}, got {fmt!r}")
+    if fmt is None:  # written before the format key: accept a valid escherkit config only
+        from .optimize import OptimizeConfig
+
+        try:
+            OptimizeConfig.from_dict(data, check_files=False)
+        except (TypeError, ValueError):
+            raise RunFolderError(foreign) from None
+    return data
+
+
+def config_json(config_dict: dict) -> str:
+    """The text of config.json for ``config_dict`` (with the format key first)."""
+    return json.dumps({"format": RUN_FORMAT, **config_dict}, indent=2)
+
+
+def is_finished(run_dir) -> bool:
+    """True when ``run_dir`` holds the results of a run that finished saving them."""
+    run = Path(run_dir)
+    return ((run / "result.json").is_file() and (run / "params.pt").is_file()
+            and not (run / INCOMPLETE).exists())
+
+
+def mark_incomplete(run_dir, why: str) -> None:
+    """Write the ``INCOMPLETE`` marker (removed by :func:`mark_complete`)."""
+    atomic_write_text(Path(run_dir) / INCOMPLETE,
+                      f"{why}\nThis run folder's results are not (all) written yet; a run "
+                      "stopped before they were is resumed with --resume.\n")
+
+
+def mark_complete(run_dir) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(Path(run_dir) / INCOMPLETE)
+
+
+# --------------------------------------------------------------------------------- lock
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except OSError:
+        return False
+    return True
+
+
+class RunLock:
+    """Exclusive writer's lock on a run folder (a context manager).
+
+    The lock is the file ``.escherkit.lock`` created with ``O_EXCL``, holding the owner's
+    process id and host.  A lock whose process is gone (same host, no such pid), or that
+    cannot be read, is stale: it is removed and taken.  A live owner - another process or
+    another run in this process - gets :class:`RunFolderError`.
+    """
+
+    def __init__(self, run_dir):
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / LOCK
+        self.held = False
+
+    def _owner(self):
+        try:
+            info = json.loads(self.path.read_text(encoding="utf-8"))
+            return int(info["pid"]), str(info["host"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+    def acquire(self) -> RunLock:
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                owner = self._owner()
+                if owner is not None and (owner[1] != me["host"] or _alive(owner[0])):
+                    pid, host = owner
+                    raise RunFolderError(
+                        f"{self.run_dir} is in use by another run (process {pid} on {host}, "
+                        f"lock file {self.path}); wait for it to finish or choose another "
+                        "output folder. If that process is gone, delete the lock file."
+                    ) from None
+                with contextlib.suppress(FileNotFoundError):  # stale: its writer is dead
+                    os.remove(self.path)
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+            self.held = True
+            return self
+        raise RunFolderError(f"could not take the lock {self.path}: it keeps reappearing")
+
+    def release(self) -> None:
+        if self.held:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(self.path)
+            self.held = False
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
