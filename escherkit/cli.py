@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -25,11 +24,15 @@ def _common(p: argparse.ArgumentParser, steps: int, size: int, batch: int, mesh:
                    help="texture pixels per side (default: %(default)s)")
     p.add_argument("--rgb", action="store_true", help="colour texture instead of greyscale")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default: cpu)")
+    p.add_argument("--device", default="auto",
+                   help="torch device: auto (CUDA when available, else the CPU), cpu, cuda "
+                        "or cuda:N (default: %(default)s)")
     p.add_argument("--checkpoint-every", type=int, default=200,
                    help="steps between checkpoints (default: %(default)s)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run (its results are replaced)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,8 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: %(default)s)")
     g.add_argument("--guidance-scale", type=float, default=100.0,
                    help="classifier-free guidance scale (default: %(default)s)")
+    g.add_argument("--guidance-convention", default="paper", choices=["paper", "diffusers"],
+                   help="classifier-free guidance: paper = eps_c + s (eps_c - eps_u) (the "
+                        "paper's), diffusers = eps_u + s (eps_c - eps_u) (default: "
+                        "%(default)s)")
     g.add_argument("--negative-prompt", default="", help="negative prompt (default: empty)")
     g.add_argument("--textual-inversion", help="learned embedding file for a new concept")
+    g.add_argument("--allow-download", action="store_true",
+                   help="download the model weights from the Hugging Face hub when they are "
+                        "not in the local cache (needs internet; default: never download)")
     g.add_argument("--split", type=int, default=1, help="k sub-tiles, one prompt each")
     g.add_argument("--internal-symmetry", action="store_true",
                    help="optimise the look of the copies around a cone point together")
@@ -87,6 +97,24 @@ def _config_from(args, guidance: dict):
     )
 
 
+def _error(err: BaseException) -> int:
+    """Print a one-line ``error: ...`` for bad input (no traceback); exit status 2."""
+    msg = getattr(err, "cli_message", None)
+    if msg is None:
+        if isinstance(err, PermissionError):
+            msg = f"cannot write {err.filename or 'the output'}: permission denied"
+        elif isinstance(err, OSError) and err.strerror and err.filename:
+            msg = f"{err.filename}: {err.strerror}"
+        else:
+            msg = str(err) or type(err).__name__
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+#: Exceptions that mean bad input or an unusable folder: a message, not a traceback.
+BAD_INPUT = (ValueError, OSError, ImportError)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "groups":
@@ -97,58 +125,86 @@ def main(argv=None) -> int:
             print(f"{name:12s} {g.iuc:5s} {g.copies_per_cell:2d} copies/cell  {g.description}")
         return 0
     if args.command == "render-tiling":
-        return _render_tiling(args)
+        try:
+            return _render_tiling(args)
+        except BAD_INPUT as err:
+            return _error(err)
     from .optimize import optimize
 
     if args.command == "generate":
         spec = {"kind": "sds", "prompt": args.prompt if len(args.prompt) > 1 else
                 args.prompt[0], "model": args.model, "guidance_scale": args.guidance_scale,
                 "negative_prompt": args.negative_prompt}
+        if args.guidance_convention != "paper":
+            spec["guidance_convention"] = args.guidance_convention
         if args.textual_inversion:
             spec["textual_inversion"] = args.textual_inversion
+        if args.allow_download:
+            spec["local_files_only"] = False
         if len(args.prompt) not in (1, args.split):
             print(f"error: expected 1 or --split={args.split} prompts, got "
                   f"{len(args.prompt)}", file=sys.stderr)
             return 2
     else:
         spec = {"kind": "image", "target": args.target}
+    if args.resume and args.overwrite:
+        print("error: --resume and --overwrite exclude each other: give one", file=sys.stderr)
+        return 2
     try:
         config = _config_from(args, spec)
-        result = optimize(config, out_dir=args.out, resume=args.resume)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        result = optimize(config, out_dir=args.out, resume=args.resume,
+                          overwrite=args.overwrite)
+    except BAD_INPUT as err:
+        return _error(err)
     except KeyboardInterrupt:
+        print(f"stopped; run the same command with --resume to continue the run in "
+              f"{args.out}", file=sys.stderr)
         return 130
     print(f"{result.report}\nresults in {result.run_dir}")
     return 0
 
 
 def _render_tiling(args) -> int:
-    import torch
-
     from .export import save_png
     from .optimize import OptimizeConfig, TileOptimizer
-    from .tiling import tiling_image
+    from .runfolder import INCOMPLETE, load_pt, read_config_dict
+    from .tiling import COLOURINGS, tiling_image
 
     run = Path(args.run_dir)
+    if not run.is_dir():
+        raise ValueError(f"{run} is not a finished run (expected a run folder, got no folder)")
+    if (run / INCOMPLETE).exists():
+        raise ValueError(f"{run} is not a finished run: it is marked {INCOMPLETE} (stopped "
+                         "before its results were saved; continue it with --resume)")
     if not (run / "config.json").exists() or not (run / "params.pt").exists():
-        print(f"error: {run} is not a finished run (expected config.json and params.pt)",
-              file=sys.stderr)
-        return 2
-    config = OptimizeConfig.from_dict(json.loads((run / "config.json").read_text()))
+        raise ValueError(f"{run} is not a finished run (expected config.json and params.pt)")
+    if args.size < 1:
+        raise ValueError(f"--size: expected a positive number of pixels, got {args.size}")
+    out = Path(args.out) if args.out else run / f"tiling_{args.size}.png"
+    if not out.parent.is_dir():
+        raise ValueError(f"--out: expected a file in an existing folder, got {str(out)!r}")
+    if args.colouring not in COLOURINGS:
+        raise ValueError(f"--colouring: expected one of {COLOURINGS}, got {args.colouring!r}")
+    config = OptimizeConfig.from_dict(read_config_dict(run), check_files=False)
     config.device = "cpu"
     opt = TileOptimizer(config, guidance=[_NoGuidance()])
-    params = torch.load(run / "params.pt", weights_only=False)
+    params = load_pt(run / "params.pt", "parameters", required=("theta", "phi",
+                                                                 "texture_logits"))
+    import torch
+
     with torch.no_grad():
-        opt.embedding.theta.copy_(params["theta"])
-        opt.phi.copy_(params["phi"])
-        opt.texture_logits.copy_(params["texture_logits"])
+        for name, p in (("theta", opt.embedding.theta), ("phi", opt.phi),
+                        ("texture_logits", opt.texture_logits)):
+            got = params[name]
+            if not isinstance(got, torch.Tensor) or got.shape != p.shape:
+                raise ValueError(f"{run / 'params.pt'}: expected {name} of shape "
+                                 f"{tuple(p.shape)} for this run's config, got "
+                                 f"{tuple(getattr(got, 'shape', ()))}")
+            p.copy_(got)
         V = opt.vertices().numpy()
         tex = opt.texture()
     img = tiling_image(opt.mesh, V, tex, opt.group, phi=float(opt.phi.detach()), size=args.size,
                        colouring=args.colouring)
-    out = Path(args.out) if args.out else run / f"tiling_{args.size}.png"
     save_png(out, img)
     print(f"wrote {out}")
     return 0

@@ -666,8 +666,11 @@ def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite:
         if diff:
             listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
                                 diff.items())
-            raise ValueError(f"refusing to resume {run_dir} with a different config "
-                             f"({listing}); use a new out_dir or the saved config")
+            raise RunFolderError(
+                f"refusing to resume {run_dir} with a different config ({listing}); use a "
+                "new out_dir or the saved config",
+                cli_message=f"refusing to resume {run_dir} with different settings "
+                            f"({listing}); choose another --out or give the saved settings")
         try:
             opt.load_state_dict(state)
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as exc:
@@ -705,8 +708,8 @@ def _run_steps(opt: TileOptimizer, run_dir, callback, progress, preview_every) -
     except KeyboardInterrupt:
         if run_dir is not None:
             atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
-            print(f"interrupted at step {opt.step_count}; checkpoint saved, resume with "
-                  f"optimize(..., out_dir={str(run_dir)!r}, resume=True) or --resume")
+            print(f"interrupted at step {opt.step_count}; checkpoint saved in {run_dir}: "
+                  "resuming it continues the run exactly")
         raise
     finally:
         bar.close()

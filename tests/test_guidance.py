@@ -78,7 +78,11 @@ def test_tiny_model_layout(tiny_sd, sds):
     assert len(ids) == 7  # bos + 5 whole-word tokens + eos
 
 
-def test_sds_latent_gradient_matches_formula(sds):
+@pytest.mark.parametrize("convention", ["paper", "diffusers"])
+def test_sds_latent_gradient_matches_formula(sds, tiny_sd, convention):
+    if convention != "paper":  # the fixture is the default: the paper's convention
+        sds = SDSGuidance("a photo of a bird", model=tiny_sd, guidance_scale=7.5, seed=0,
+                          guidance_convention=convention)
     torch.manual_seed(1)
     z = torch.randn(2, 4, 16, 16, requires_grad=True)
     t = torch.tensor([100, 700])
@@ -93,7 +97,9 @@ def test_sds_latent_gradient_matches_formula(sds):
     with torch.no_grad():
         eps_u = sds.unet(z_t, t, encoder_hidden_states=uncond.expand(2, -1, -1)).sample
         eps_c = sds.unet(z_t, t, encoder_hidden_states=cond.expand(2, -1, -1)).sample
-    eps_hat = eps_u + 7.5 * (eps_c - eps_u)
+    # the paper's e = e_p + s (e_p - e_n); diffusers' e = e_n + s (e_p - e_n)
+    base = eps_c if convention == "paper" else eps_u
+    eps_hat = base + 7.5 * (eps_c - eps_u)
     grad = (1 - abar) * (eps_hat - eps)
 
     assert torch.allclose(z.grad, grad / 2, rtol=1e-4, atol=1e-5)
@@ -129,6 +135,23 @@ def test_sds_half_precision_model(tiny_sd):
     out.loss.backward()
     assert out.loss.dtype == torch.float32 and g.unet.dtype == torch.bfloat16
     assert x.grad.dtype == torch.float32 and torch.isfinite(x.grad).all()
+
+
+def test_sds_casts_text_embeddings_to_the_unet_dtype(tiny_sd):
+    # some transformers versions ignore the dtype asked for: an fp32 text encoder next
+    # to a bf16 UNet must still work (the context is cast to the UNet's dtype)
+    g = SDSGuidance("a bird", model=tiny_sd, seed=0, dtype=torch.bfloat16)
+    g.text_encoder.float()
+    g.set_prompt("a fish")
+    assert g.text_embeddings.dtype == torch.bfloat16
+    g.text_embeddings = g.text_embeddings.float()  # set by hand: cast at the UNet call
+    out = g(torch.rand(1, 1, 32, 32))
+    assert torch.isfinite(out.loss)
+
+
+def test_sds_guidance_convention_is_checked(tiny_sd):
+    with pytest.raises(ValueError, match="guidance_convention: expected one of"):
+        SDSGuidance("a bird", model=tiny_sd, guidance_convention="threestudio")
 
 
 def test_sds_greyscale_equals_repeated_rgb(tiny_sd):

@@ -7,9 +7,16 @@ latents is (DreamFusion Eq. 3)::
 
     grad_z = w(t) * (eps_hat(z_t; y, t) - eps),   z_t = sqrt(abar_t) z + sqrt(1 - abar_t) eps
 
-with classifier-free guidance ``eps_hat = eps_u + s (eps_c - eps_u)`` and no
-gradient through the UNet. The paper on Escher meshes uses it unchanged, with
-``s = 100`` and an empty negative prompt, on greyscale renders.
+and no gradient through the UNet. Classifier-free guidance has two conventions:
+
+- ``"paper"`` (default): ``eps_hat = eps_c + s (eps_c - eps_u)``, the paper's
+  ``e = e_p + alpha (e_p - e_n)`` (Generative Escher Meshes, Sec. 4, ``alpha = 100``)
+  and threestudio's stable-diffusion guidance;
+- ``"diffusers"``: ``eps_hat = eps_u + s (eps_c - eps_u)``, the convention of the
+  diffusers pipelines and of DreamFusion's paper.
+
+They differ only in the scale: ``"diffusers"`` with ``s + 1`` is ``"paper"`` with ``s``.
+The paper uses ``s = 100``, an empty negative prompt and greyscale renders.
 """
 
 from __future__ import annotations
@@ -33,10 +40,19 @@ __all__ = [
 
 DEFAULT_MODEL = "stabilityai/stable-diffusion-2-1-base"
 COMPONENTS = ("unet", "vae", "text_encoder", "tokenizer", "scheduler")
+#: Forms of classifier-free guidance (see the module docstring).
+GUIDANCE_CONVENTIONS = ("paper", "diffusers")
 
 
 class WeightsNotFoundError(FileNotFoundError):
-    """Stable Diffusion weights are not on this machine (and were not to be downloaded)."""
+    """Stable Diffusion weights are not on this machine (and were not to be downloaded).
+
+    ``cli_message`` says the same in the command line's terms (``--model``,
+    ``--allow-download``)."""
+
+    def __init__(self, model: str, detail: str):
+        super().__init__(_missing_message(model, detail))
+        self.cli_message = _missing_message(model, detail, cli=True)
 
 
 def _hf_cache() -> str:
@@ -45,19 +61,25 @@ def _hf_cache() -> str:
     return str(constants.HF_HUB_CACHE)
 
 
-def _missing_message(model: str, detail: str) -> str:
+def _missing_message(model: str, detail: str, cli: bool = False) -> str:
     hub_id = model if _looks_like_hub_id(model) else DEFAULT_MODEL
+    name, never, folder, download = (
+        ("--model", "without --allow-download nothing is downloaded", "give --model <folder>",
+         "add --allow-download to download now (needs internet)") if cli else
+        ("model=", "local_files_only=True never downloads", "pass model=<folder>",
+         "pass local_files_only=False to download now (needs internet)"))
     return (
-        f"Stable Diffusion weights for model={model!r} were not found: {detail}.\n"
+        f"Stable Diffusion weights for {name}{' ' if cli else ''}{model!r} were not found: "
+        f"{detail}.\n"
         f"Looked for a local folder with subfolders {', '.join(COMPONENTS)} and for the "
-        f"Hugging Face cache at {_hf_cache()} (local_files_only=True never downloads).\n"
+        f"Hugging Face cache at {_hf_cache()} ({never}).\n"
         "To provide them, do one of:\n"
         f"  - on a machine with internet run `huggingface-cli download {hub_id}` "
         f"(or `hf download {hub_id}`), then copy its cache folder (HF_HOME, by default "
         "~/.cache/huggingface) here, or point HF_HOME at a copy;\n"
-        "  - pass model=<folder> holding a diffusers Stable Diffusion checkpoint "
+        f"  - {folder} holding a diffusers Stable Diffusion checkpoint "
         "(e.g. written by StableDiffusionPipeline.save_pretrained(folder));\n"
-        "  - pass local_files_only=False to download now (needs internet);\n"
+        f"  - {download};\n"
         "  - for tests, escherkit.guidance.build_tiny_sd(folder) writes a tiny random model."
     )
 
@@ -102,12 +124,10 @@ def resolve_model_folder(model: str | os.PathLike, local_files_only: bool = True
     if path.is_dir():
         missing = [c for c in COMPONENTS if not (path / c).is_dir()]
         if missing:
-            raise WeightsNotFoundError(
-                _missing_message(name, f"folder {path} lacks subfolders {missing}")
-            )
+            raise WeightsNotFoundError(name, f"folder {path} lacks subfolders {missing}")
         return str(path)
     if not _looks_like_hub_id(name):
-        raise WeightsNotFoundError(_missing_message(name, f"no folder {path}"))
+        raise WeightsNotFoundError(name, f"no folder {path}")
     if not local_files_only:
         return name
     from huggingface_hub import snapshot_download
@@ -117,7 +137,7 @@ def resolve_model_folder(model: str | os.PathLike, local_files_only: bool = True
         folder = snapshot_download(name, local_files_only=True)
     except (OSError, HFValidationError) as exc:
         detail = f"no folder {path}, and the hub id is not in the cache ({type(exc).__name__})"
-        raise WeightsNotFoundError(_missing_message(name, detail)) from None
+        raise WeightsNotFoundError(name, detail) from None
     return resolve_model_folder(folder, local_files_only=True)
 
 
@@ -218,7 +238,10 @@ class SDSGuidance(Guidance):
     negative_prompt : str, default ""
         Prompt of the unconditional branch of classifier-free guidance.
     guidance_scale : float, default 100.0
-        ``s`` in ``eps_hat = eps_u + s (eps_c - eps_u)``; the paper uses 100.
+        ``s`` of classifier-free guidance; the paper uses 100.
+    guidance_convention : {"paper", "diffusers"}, default "paper"
+        ``"paper"``: ``eps_hat = eps_c + s (eps_c - eps_u)`` (the paper, threestudio);
+        ``"diffusers"``: ``eps_hat = eps_u + s (eps_c - eps_u)`` (diffusers' pipelines).
     t_range : (float, float), default (0.02, 0.98)
         Timesteps are drawn uniformly among the integers in
         ``[t_range[0] * T, t_range[1] * T]``, ``T`` the number of training steps.
@@ -264,7 +287,12 @@ class SDSGuidance(Guidance):
         seed: int | None = None,
         generator: torch.Generator | None = None,
         sample_latents: bool = True,
+        guidance_convention: str = "paper",
     ):
+        if guidance_convention not in GUIDANCE_CONVENTIONS:
+            raise ValueError(f"guidance_convention: expected one of {GUIDANCE_CONVENTIONS}, "
+                             f"got {guidance_convention!r}")
+        self.guidance_convention = guidance_convention
         if not 0.0 <= t_range[0] <= t_range[1] <= 1.0:
             raise ValueError(f"expected 0 <= t_range[0] <= t_range[1] <= 1, got {t_range}")
         if grad_clip is not None and grad_clip <= 0:
@@ -330,7 +358,7 @@ class SDSGuidance(Guidance):
             self.scheduler = DDPMScheduler.from_pretrained(folder, subfolder="scheduler", **common)
         except OSError as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise WeightsNotFoundError(_missing_message(self.model, first)) from None
+            raise WeightsNotFoundError(self.model, first) from None
         for module in (self.text_encoder, self.unet, self.vae):
             module.to(self.device).eval().requires_grad_(False)
         self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1)
@@ -362,11 +390,13 @@ class SDSGuidance(Guidance):
         return self.text_encoder(ids)[0]
 
     def set_prompt(self, prompt: str, negative_prompt: str = "") -> None:
-        """Encode new prompts; sets ``text_embeddings`` (2, L, D) = (uncond, cond)."""
+        """Encode new prompts; sets ``text_embeddings`` (2, L, D) = (uncond, cond), in the
+        UNet's dtype (the text encoder's output dtype may differ: some transformers
+        versions ignore the requested dtype)."""
         self.prompt, self.negative_prompt = prompt, negative_prompt
         self.text_embeddings = torch.cat(
             [self.encode_prompt(negative_prompt), self.encode_prompt(prompt)]
-        )
+        ).to(self.unet.dtype)
 
     def with_prompt(self, prompt: str, negative_prompt: str | None = None) -> SDSGuidance:
         """A guidance for another prompt that shares this one's models and generator."""
@@ -411,7 +441,8 @@ class SDSGuidance(Guidance):
 
     @torch.no_grad()
     def predict_noise(self, z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Classifier-free guided noise prediction ``eps_hat = eps_u + s (eps_c - eps_u)``.
+        """Classifier-free guided noise prediction: ``eps_c + s (eps_c - eps_u)``
+        (``guidance_convention="paper"``) or ``eps_u + s (eps_c - eps_u)`` ("diffusers").
 
         Parameters
         ----------
@@ -429,6 +460,7 @@ class SDSGuidance(Guidance):
         b = z_t.shape[0]
         uncond, cond = self.text_embeddings.chunk(2)
         context = torch.cat([uncond.expand(b, -1, -1), cond.expand(b, -1, -1)])
+        context = context.to(self.device, self.unet.dtype)
         out = self.unet(
             torch.cat([z_t, z_t]).to(self.dtype),
             torch.cat([t, t]),
@@ -438,7 +470,8 @@ class SDSGuidance(Guidance):
             abar = self.alphas_cumprod[torch.cat([t, t])].view(-1, 1, 1, 1)
             out = abar.sqrt() * out + (1 - abar).sqrt() * torch.cat([z_t, z_t]).float()
         eps_u, eps_c = out.chunk(2)
-        return eps_u + self.guidance_scale * (eps_c - eps_u)
+        base = eps_c if self.guidance_convention == "paper" else eps_u
+        return base + self.guidance_scale * (eps_c - eps_u)
 
     def latent_loss(
         self,
