@@ -51,3 +51,114 @@ def test_render_tiling_of_a_non_run(tmp_path, capsys):
 def test_missing_required_options_exit_with_usage(argv):
     with pytest.raises(SystemExit):
         main(argv)
+
+
+TINY = ["--steps", "1", "--resolution", "24", "--mesh-resolution", "5", "--texture-size", "8",
+        "--group", "442"]
+
+
+def _one_line_error(capsys, *words):
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--checkpoint-every", "0"], ["checkpoint_every must be a positive int, got 0"]),
+    (["--device", "banana"], ["device must be 'auto', 'cpu'", "'banana'"]),
+    (["--seed", "-1"], ["seed must be an int"]),
+    (["--steps", "-3"], ["steps must be a non-negative int"]),
+    (["--mesh-resolution", "2000"], ["mesh_resolution must be at most 256, got 2000"]),
+    (["--resolution", "100000"], ["render_size must be at most 2048, got 100000"]),
+])
+def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, words):
+    rc = main(["escherize", "--target", "bird", "--out", str(tmp_path / "x"), *TINY, *extra])
+    assert rc == 2
+    _one_line_error(capsys, *words)
+    assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+def test_cuda_without_cuda_is_a_clear_error(tmp_path, capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    rc = main(["escherize", "--target", "bird", "--out", str(tmp_path / "x"), *TINY,
+               "--device", "cuda"])
+    assert rc == 2
+    _one_line_error(capsys, "CUDA is not available")
+
+
+def test_bad_targets_are_one_line_errors(tmp_path, capsys):
+    text = tmp_path / "notes.png"
+    text.write_text("this is not a picture\n")
+    assert main(["escherize", "--target", str(text), "--out", str(tmp_path / "x"), *TINY]) == 2
+    _one_line_error(capsys, "cannot be read as an image", "notes.png")
+    assert main(["escherize", "--target", str(tmp_path / "nowhere.png"), "--out",
+                 str(tmp_path / "x"), *TINY]) == 2
+    _one_line_error(capsys, "existing image file", "nowhere.png")
+    from PIL import Image
+
+    Image.new("L", (1, 1), 0).save(tmp_path / "dot.png")
+    assert main(["escherize", "--target", str(tmp_path / "dot.png"), "--out",
+                 str(tmp_path / "x"), *TINY]) == 2
+    _one_line_error(capsys, "at least 8 x 8 pixels")
+
+
+def test_unwritable_output_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["escherize", "--target", "bird", "--out", str(blocker), *TINY]) == 2
+    _one_line_error(capsys, "expected a folder")
+
+    def read_only(*args, dir=None, **kwargs):  # what a read-only folder answers (as non-root)
+        raise PermissionError(13, "Permission denied", str(dir))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    assert main(["escherize", "--target", "bird", "--out", str(tmp_path / "ro"), *TINY]) == 2
+    _one_line_error(capsys, "permission denied", "ro")
+
+
+def test_existing_run_needs_resume_or_overwrite(tmp_path, capsys):
+    out = str(tmp_path / "r")
+    assert main(["escherize", "--target", "bird", "--out", out, *TINY]) == 0
+    capsys.readouterr()
+    assert main(["escherize", "--target", "bird", "--out", out, *TINY]) == 2
+    err = _one_line_error(capsys, "--resume", "--overwrite", "--out")
+    assert "=True" not in err and "out_dir" not in err
+    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--steps", "2",
+                 "--resume", "--seed", "5"]) == 2
+    err = _one_line_error(capsys, "seed: saved 0, given 5", "--out")
+    assert "out_dir" not in err
+    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--resume",
+                 "--overwrite"]) == 2
+    _one_line_error(capsys, "exclude each other")
+    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--overwrite",
+                 "--seed", "5"]) == 0
+    # render-tiling's bad input
+    capsys.readouterr()
+    assert main(["render-tiling", out, "--size", "0"]) == 2
+    _one_line_error(capsys, "--size: expected a positive number of pixels, got 0")
+    assert main(["render-tiling", out, "--size", "20000"]) == 2
+    _one_line_error(capsys, "at most")
+    assert main(["render-tiling", out, "--size", "32", "--out",
+                 str(tmp_path / "missing" / "t.png")]) == 2
+    _one_line_error(capsys, "existing folder", "missing")
+
+
+def test_generate_flags_and_messages_in_cli_terms(tmp_path, capsys):
+    args = build_parser().parse_args(["generate", "--prompt", "x", "--out", "o",
+                                      "--allow-download", "--overwrite"])
+    assert args.allow_download and args.overwrite and args.device == "auto"
+    assert args.guidance_convention == "paper"
+    rc = main(["generate", "--prompt", "A dolphin", "--model", str(tmp_path / "nowhere"),
+               "--out", str(tmp_path / "d"), "--steps", "1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--model" in err and "--allow-download" in err
+    for python_name in ("model=", "local_files_only", "pass "):
+        assert python_name not in err, python_name
