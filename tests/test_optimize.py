@@ -124,3 +124,24 @@ def test_bad_config_is_refused():
         OptimizeConfig.from_dict({"group": "442", "colour": 1})
     with pytest.raises(ValueError, match="unknown guidance kind"):
         TileOptimizer(small(guidance={"kind": "clip"}))
+
+
+def test_split_frames_each_part_on_its_own_vertices():
+    from escherkit.guidance.base import GuidanceOutput
+
+    seen = []
+
+    def record(images, alpha=None):
+        seen.append(alpha.detach())
+        return GuidanceOutput(loss=alpha.mean(), diagnostics={})
+
+    cfg = small(steps=1, split=2, group="632", augment=False, render_size=48,
+                guidance={"kind": "sds", "prompt": "x"}, batch_size=1)
+    opt = TileOptimizer(cfg, guidance=[record, record])
+    opt.step()
+    assert len(seen) == 2
+    for alpha in seen:
+        ys, xs = torch.nonzero(alpha[0, 0] > 0.5, as_tuple=True)
+        extent = max(int(xs.max() - xs.min()), int(ys.max() - ys.min())) + 1
+        # framed like the whole tile (margin 0.02): the part spans the picture
+        assert extent >= 0.9 * 48, extent
