@@ -400,7 +400,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     xmin, xmax, ymin, ymax = (float(e) for e in extent)
     if not (xmax > xmin and ymax > ymin) or not all(
             math.isfinite(e) for e in (xmin, xmax, ymin, ymax)):
-        raise ValueError(f"extent: expected finite xmin < xmax and ymin < ymax, got {extent}")
+        raise ValueError(f"extent: expected xmin < xmax and ymin < ymax, all finite, got "
+                         f"{extent}")
     ppu = min(W / (xmax - xmin), H / (ymax - ymin))
     if rings is None:
         rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
