@@ -182,8 +182,9 @@ def _alive(pid: int) -> bool:
 class RunLock:
     """Exclusive writer's lock on a run folder (a context manager).
 
-    The lock is the file ``.escherkit.lock`` created with ``O_EXCL``, holding the owner's
-    process id and host.  A lock whose process is gone (same host, no such pid), or that
+    The lock is the file ``.escherkit.lock``, created atomically (a hard link of a
+    complete file; ``O_EXCL`` where links are not supported), holding the owner's process
+    id and host.  A lock whose process is gone (same host, no such pid), or that
     cannot be read, is stale: it is removed and taken.  A live owner - another process or
     another run in this process - gets :class:`RunFolderError`.
     """
@@ -192,6 +193,24 @@ class RunLock:
         self.run_dir = Path(run_dir)
         self.path = self.run_dir / LOCK
         self.held = False
+
+    def _create(self, text: str) -> None:
+        """Create the lock file holding ``text`` at once (FileExistsError if it exists):
+        written under a temporary name, then hard-linked onto the lock's name, so that no
+        one ever reads a lock file without its owner in it."""
+        tmp = self.run_dir / f".escherkit.lock.{os.getpid()}.{time.monotonic_ns()}"
+        tmp.write_text(text, encoding="utf-8")
+        try:
+            os.link(tmp, self.path)
+        except FileExistsError:
+            raise
+        except OSError:  # no hard links on this file system: exclusive create instead
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(tmp)
 
     def _owner(self):
         try:
@@ -204,7 +223,7 @@ class RunLock:
         me = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
         for _ in range(3):
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+                self._create(json.dumps(me))
             except FileExistsError:
                 owner = self._owner()
                 if owner is not None and (owner[1] != me["host"] or _alive(owner[0])):
@@ -217,8 +236,6 @@ class RunLock:
                 with contextlib.suppress(FileNotFoundError):  # stale: its writer is dead
                     os.remove(self.path)
                 continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
             self.held = True
             return self
         raise RunFolderError(f"could not take the lock {self.path}: it keeps reappearing")
