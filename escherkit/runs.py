@@ -115,19 +115,24 @@ def load_run(run_dir) -> Run:
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run_dir: expected a run folder, got {str(run_dir)!r} "
                                 "(no such folder)")
+    from .runfolder import INCOMPLETE, load_pt, read_config_dict
+
     missing = [f for f in RUN_FILES if not (run_dir / f).is_file()]
+    if (run_dir / INCOMPLETE).exists():
+        missing.append(f"(marked {INCOMPLETE})")
     if missing:
         hint = (" (it has a checkpoint: the run has not finished; resume it with "
-                "optimize(..., resume=True))" if (run_dir / "checkpoint.pt").exists() else "")
+                "--resume / optimize(..., resume=True))" if (run_dir / "checkpoint.pt").exists()
+                else "")
         raise FileNotFoundError(f"{run_dir} is not a finished run: expected "
                                 f"{', '.join(RUN_FILES)}, missing {', '.join(missing)}{hint}")
     try:
-        config = OptimizeConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+        config = OptimizeConfig.from_dict(read_config_dict(run_dir), check_files=False)
         result = json.loads((run_dir / "result.json").read_text())
     except json.JSONDecodeError as err:
         raise ValueError(f"{run_dir}: config.json or result.json is not valid JSON ({err})"
                          ) from err
-    params = torch.load(run_dir / "params.pt", weights_only=True, map_location="cpu")
+    params = load_pt(run_dir / "params.pt", "parameters")
     for key in ("theta", "phi", "texture_logits"):
         if key not in params:
             raise ValueError(f"{run_dir / 'params.pt'}: expected a tensor {key!r}, got keys "

@@ -244,3 +244,24 @@ def test_internal_symmetry_follows_the_deformed_lattice():
     for k in range(1, len(Vs) // n):
         shown = Vs[k * n:(k + 1) * n]
         assert min(np.abs(V @ m[:, :2].T + m[:, 2] - shown).max() for m in maps) < 1e-9
+
+
+def test_split_frames_each_part_on_its_own_vertices():
+    from escherkit.guidance.base import GuidanceOutput
+
+    seen = []
+
+    def record(images, alpha=None):
+        seen.append(alpha.detach())
+        return GuidanceOutput(loss=alpha.mean(), diagnostics={})
+
+    cfg = small(steps=1, split=2, group="632", augment=False, render_size=48,
+                guidance={"kind": "sds", "prompt": "x"}, batch_size=1)
+    opt = TileOptimizer(cfg, guidance=[record, record])
+    opt.step()
+    assert len(seen) == 2
+    for alpha in seen:
+        ys, xs = torch.nonzero(alpha[0, 0] > 0.5, as_tuple=True)
+        extent = max(int(xs.max() - xs.min()), int(ys.max() - ys.min())) + 1
+        # framed like the whole tile (margin 0.02): the part spans the picture
+        assert extent >= 0.9 * 48, extent
