@@ -1,10 +1,17 @@
-"""Forward + backward of the orbifold Tutte embedding: sparse adjoint vs dense solve.
+"""Forward + backward of the orbifold Tutte embedding: dense vs previous sparse vs new sparse.
 
-The baseline is what the paper's original code does: the same linear system built as a
-dense matrix and solved with ``torch.linalg.solve`` under autograd.  It runs in the same
-process, where the dense matrix fits (resolution 20 and 40).
+Three implementations of one optimisation step (weights -> positions -> loss -> dL/dtheta)
+run side by side in the same process, interleaved round by round (so a busy machine slows
+all of them alike), and the best round of each is reported:
 
-    .venv/bin/python benchmarks/bench_embedding.py [--group 442] [--repeat 5] [--quick]
+* dense: what the paper's original code does, the same linear system built as a dense
+  matrix and solved with ``torch.linalg.solve`` under autograd (where it fits: up to 40);
+* previous: the sparse adjoint path with SuperLU's minimum-degree ordering
+  (``TutteSystem(..., ordering="mmd")``, the path before the ordering choice);
+* new: the default system (``ordering="auto"``: METIS nested dissection where it gives a
+  cheaper LU, see ``TutteSystem.fill_ordering``).
+
+    .venv/bin/python benchmarks/bench_embedding.py [--groups 442,4*2] [--repeat 5] [--quick]
 """
 
 from __future__ import annotations
@@ -16,21 +23,13 @@ import numpy as np
 import torch
 
 import escherkit as ek
+from escherkit.embedding import solve_tutte
 
 
-def best_of(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
-def sparse_step(emb, theta):
+def sparse_step(emb, system, theta):
     def run():
         theta.grad = None
-        V = emb(theta)
+        V = solve_tutte(system, emb.weights(theta))
         (V ** 2).sum().backward()
     return run
 
@@ -55,36 +54,72 @@ def dense_step(emb, theta):
     return run
 
 
+def interleaved(fns, rounds, limit):
+    """Best time of each function over ``rounds`` rounds that call each one once (the
+    functions named in ``limit`` only in the first ``limit[name]`` rounds)."""
+    best = {k: float("inf") for k in fns}
+    grads = {}
+    for r in range(rounds):
+        for k, (fn, theta) in fns.items():
+            if r >= limit.get(k, rounds):
+                continue
+            t = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t)
+            grads[k] = theta.grad.clone()
+    return best, grads
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--group", default="442")
+    ap.add_argument("--groups", default="442,4*2",
+                    help="comma-separated groups (442: complex form, 4*2: real form)")
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="resolutions 20 and 40 only")
+    ap.add_argument("--quick", action="store_true", help="resolution 40 only")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
-    resolutions = [20, 40] if args.quick else [20, 40, 80, 160]
-    print(f"group {args.group}, torch threads {torch.get_num_threads()}, best of "
-          f"{args.repeat}")
-    print(f"{'res':>5} {'vertices':>9} {'sparse ms':>10} {'dense ms':>10} {'speed-up':>9}")
-    ns, ts = [], []
-    for res in resolutions:
-        mesh = ek.make_mesh(args.group, res)
-        emb = ek.OrbifoldTutte(mesh, args.group)
-        theta = torch.randn(mesh.n_edges, dtype=torch.float64, requires_grad=True)
-        # small solves are noisy: more repeats where they are cheap
-        t_sparse = best_of(sparse_step(emb, theta), args.repeat * (6 if res <= 40 else 1))
-        g_sparse = theta.grad.clone()
-        dense = ""
-        ratio = ""
-        if res <= 40:
-            t_dense = best_of(dense_step(emb, theta), max(1, args.repeat // 2))
-            assert torch.allclose(theta.grad, g_sparse, atol=1e-8), "dense and sparse disagree"
-            dense, ratio = f"{1e3 * t_dense:10.1f}", f"{t_dense / t_sparse:8.0f}x"
-        print(f"{res:>5} {mesh.n_vertices:>9} {1e3 * t_sparse:10.1f} {dense:>10} {ratio:>9}")
-        ns.append(mesh.n_vertices)
-        ts.append(t_sparse)
-    slope = np.polyfit(np.log(ns[1:]), np.log(ts[1:]), 1)[0]
-    print(f"growth of the sparse time with the vertex count: log-log slope {slope:.2f}")
+    resolutions = [40] if args.quick else [20, 40, 80, 160]
+    print(f"torch threads {torch.get_num_threads()}, best of interleaved rounds; ms per "
+          "forward + backward")
+    print(f"{'group':>6} {'res':>4} {'vertices':>8} {'order':>6} {'dense':>8} {'previous':>9} "
+          f"{'new':>8} {'dense/new':>10} {'prev/new':>9}")
+    for group in args.groups.split(","):
+        ns, ts = [], []
+        for res in resolutions:
+            mesh = ek.make_mesh(group, res)
+            emb = ek.OrbifoldTutte(mesh, group)
+            previous = ek.TutteSystem(mesh, group, ordering="mmd")
+            theta = torch.randn(mesh.n_edges, dtype=torch.float64)
+            fns = {}
+            for name in ("previous", "new"):
+                th = theta.clone().requires_grad_()
+                system = previous if name == "previous" else emb.system
+                fns[name] = (sparse_step(emb, system, th), th)
+            if res <= 40:
+                th = theta.clone().requires_grad_()
+                fns["dense"] = (dense_step(emb, th), th)
+            # small solves are noisy: more rounds where they are cheap
+            rounds = args.repeat * (6 if res <= 40 else 1)
+            for k, (fn, _) in fns.items():  # warm-up (orderings, first allocations)
+                if k != "dense":
+                    fn()
+            # the dense solve is slow: a few rounds of it suffice
+            best, grads = interleaved(fns, rounds, {"dense": max(1, args.repeat // 2)})
+            for k in fns:
+                assert torch.allclose(grads[k], grads["new"], rtol=1e-9, atol=1e-9), (
+                    f"{k} and new disagree")
+            ms = {k: f"{1e3 * v:8.2f}" for k, v in best.items()}
+            dense = ms.get("dense", "")
+            ratio = f"{best['dense'] / best['new']:9.0f}x" if "dense" in best else ""
+            print(f"{group:>6} {res:>4} {mesh.n_vertices:>8} {emb.system.ordering_used:>6} "
+                  f"{dense:>8} {ms['previous']:>9} {ms['new']:>8} {ratio:>10} "
+                  f"{best['previous'] / best['new']:8.2f}x", flush=True)
+            ns.append(mesh.n_vertices)
+            ts.append(best["new"])
+        if len(ns) > 2:
+            slope = np.polyfit(np.log(ns[1:]), np.log(ts[1:]), 1)[0]
+            print(f"{group}: growth of the new time with the vertex count: log-log slope "
+                  f"{slope:.2f}")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
+ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -143,10 +144,19 @@ class TutteSystem:
         Number of directed edges, i.e. of weights.
     constraint_rows : (r,) int64 ndarray
         Rows that hold boundary conditions (they do not depend on ``w``).
+
+    ``ordering`` picks the fill-reducing ordering of the sparse LU: ``"mmd"`` (SuperLU's
+    minimum degree on ``A + A^T``), ``"metis"`` (METIS nested dissection, needs pymetis)
+    or ``"auto"`` (default): whichever of the two available gives the LU with fewer
+    multiply-adds at the reference weights 0.5 (:meth:`fill_ordering`).
     """
 
-    def __init__(self, mesh: TileMesh, group: GroupSpec | str):
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, ordering: str = "auto"):
         group = get_group(group)
+        if ordering not in ORDERINGS:
+            raise ValueError(f"ordering must be one of {', '.join(map(repr, ORDERINGS))}, "
+                             f"got {ordering!r}")
+        self.ordering = ordering
         self.mesh, self.group = mesh, group
         self.roles = roles = vertex_roles(mesh, group)
         n, E = mesh.n_vertices, mesh.n_edges
@@ -284,6 +294,7 @@ class TutteSystem:
         self.coef_t = self.coef.T.tocsr()
         self.complex = self._complex_form()
         self._ordering = None  # fill-reducing ordering, set by the first factorisation
+        self.ordering_used = None  # which ordering was chosen ("mmd" or "metis")
 
     def _complex_form(self):
         """The system as n complex equations in z = x + iy, when it is C-linear.
@@ -320,6 +331,57 @@ class TutteSystem:
         data = self.const + self.coef @ np.asarray(w, dtype=np.float64)
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(2 * self.n, 2 * self.n))
 
+    def _pattern(self):
+        """(rows, indptr, size) of the matrix that is factorised (complex form if any)."""
+        c = self.complex
+        if c is None:
+            return self.rows, self.indptr, 2 * self.n
+        return c["rows"], c["indptr"], self.n
+
+    def _data(self, w: np.ndarray) -> np.ndarray:
+        c = self.complex
+        if c is None:
+            return self.const + self.coef @ w
+        return c["const"] + c["coef"] @ w
+
+    def fill_ordering(self):
+        """The fill-reducing ordering of the system, computed once from its pattern.
+
+        Returns ``(perm, gather, rows_p, indptr_p)``: ``P A P^T`` in CSC is
+        ``(data[gather], rows_p, indptr_p)`` for the non-zeros ``data`` of ``A``.
+        The candidates - SuperLU's minimum degree on ``A + A^T`` and, where pymetis is
+        installed, METIS nested dissection - are factorised once at the fixed reference
+        weights 0.5 and the one with fewer multiply-adds in its LU wins, so the choice
+        depends on the pattern only (never on what was solved first).
+        """
+        if self._ordering is not None:
+            return self._ordering
+        rows, indptr, size = self._pattern()
+        data = self._data(np.full(self.n_edges, 0.5))
+        A = sp.csc_matrix((data, rows, indptr), shape=(size, size))
+        cands = {}
+        if self.ordering in ("auto", "mmd"):
+            cands["mmd"] = np.argsort(_splu(A).perm_c)
+        if self.ordering in ("auto", "metis"):
+            perm = _metis_ordering(rows, indptr, size)
+            if perm is None and self.ordering == "metis":
+                raise ImportError("ordering='metis' needs pymetis (pip install pymetis)")
+            if perm is not None:
+                cands["metis"] = perm
+        best = None
+        for name, perm in cands.items():
+            order = _gather_permuted(rows, indptr, size, perm)
+            if len(cands) == 1:
+                best = (name, order)
+                break
+            lu = _splu_natural(sp.csc_matrix((data[order[1]], order[2], order[3]),
+                                             shape=(size, size)))
+            cost = _lu_multiply_adds(lu)
+            if best is None or cost < best[0]:
+                best = (cost, name, order)
+        self.ordering_used, self._ordering = best[-2], best[-1]
+        return self._ordering
+
     def factorize(self, w: np.ndarray) -> Factorization:
         """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve."""
         return Factorization(self, np.asarray(w, dtype=np.float64))
@@ -352,38 +414,72 @@ def _splu(A):
                      options={"SymmetricMode": True})
 
 
+def _splu_natural(A):
+    # A is already in its fill-reducing order: SuperLU keeps it (only its postorder of
+    # the elimination tree) and pivots on the diagonal where it is large enough
+    return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
+
+
+def _metis_ordering(rows, indptr, size):
+    """METIS nested dissection of the pattern of ``A + A^T`` (fixed seed), or None
+    without pymetis."""
+    try:
+        import pymetis
+    except ImportError:
+        return None
+    cols = np.repeat(np.arange(size), np.diff(indptr))
+    off = rows != cols
+    G = sp.csr_matrix((np.ones(2 * int(off.sum())),
+                       (np.concatenate([rows[off], cols[off]]),
+                        np.concatenate([cols[off], rows[off]]))), shape=(size, size))
+    G.sum_duplicates()
+    xadj, adjncy = G.indptr.astype(np.int64), G.indices.astype(np.int64)
+    opts = pymetis.Options(seed=0)
+    if hasattr(pymetis, "CSRAdjacency"):
+        perm, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(xadj, adjncy), options=opts)
+    else:  # older pymetis
+        perm, _ = pymetis.nested_dissection(xadj=xadj, adjncy=adjncy, options=opts)
+    perm = np.asarray(perm, dtype=np.int64)
+    if not np.array_equal(np.sort(perm), np.arange(size)):
+        raise RuntimeError("pymetis returned an invalid permutation")
+    return perm
+
+
+def _gather_permuted(rows, indptr, size, perm):
+    """``(perm, gather, rows_p, indptr_p)`` with ``P A P^T = (data[gather], rows_p,
+    indptr_p)`` in CSC, ``P`` taking row/column ``perm[k]`` of ``A`` to ``k``."""
+    tag = sp.csc_matrix((np.arange(1.0, len(rows) + 1), rows, indptr),
+                        shape=(size, size))[perm][:, perm].tocsc()
+    tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
+    return perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr
+
+
+def _lu_multiply_adds(lu) -> int:
+    """Multiply-adds of the right-looking LU with the factors' pattern."""
+    L, U = lu.L.tocsc(), lu.U.tocsr()
+    return int(np.dot(np.diff(L.indptr) - 1, np.diff(U.indptr) - 1))
+
+
 class Factorization:
     """LU factors of ``A(w)``: the solution and, from the same factors, the adjoint.
 
     ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
     g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
     ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
-    The fill-reducing ordering P depends only on the sparsity pattern: it is computed at
-    the first factorisation of a system; later ones assemble ``P A P^T`` directly (one
-    gather of the non-zeros) and factorise it as it is.
+    The fill-reducing ordering P depends only on the sparsity pattern: it is computed once
+    per system (:meth:`TutteSystem.fill_ordering`); every factorisation assembles
+    ``P A P^T`` directly (one gather of the non-zeros) and factorises it as it is, so
+    every solve takes the same numerical path.
     """
 
     def __init__(self, system: TutteSystem, w: np.ndarray):
         self.system = s = system
-        c = s.complex
-        if c is None:
-            data, rows, indptr, size = s.const + s.coef @ w, s.rows, s.indptr, 2 * s.n
-        else:
-            data, rows, indptr, size = (c["const"] + c["coef"] @ w, c["rows"], c["indptr"],
-                                        s.n)
-        if s._ordering is None:
-            # the ordering, once per system, from a first factorisation; every solve then
-            # takes the same path, so results do not depend on what was solved before
-            perm = np.argsort(_splu(sp.csc_matrix((data, rows, indptr),
-                                                  shape=(size, size))).perm_c)
-            tag = sp.csc_matrix((np.arange(1.0, len(data) + 1), rows, indptr),
-                                shape=(size, size))[perm][:, perm].tocsc()
-            tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
-            s._ordering = (perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr)
-        self.perm, gather, rows_p, indptr_p = s._ordering
+        data = s._data(w)
+        size = s._pattern()[2]
+        self.perm, gather, rows_p, indptr_p = s.fill_ordering()
         A = sp.csc_matrix((data[gather], rows_p, indptr_p), shape=(size, size))
-        self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
-                            options={"SymmetricMode": True})
+        self.lu = _splu_natural(A)
 
     def _solve(self, b, trans="N"):
         y = self.lu.solve(b[self.perm], trans=trans)

@@ -189,7 +189,77 @@ def test_solves_do_not_depend_on_history(name):
     (exact resume relies on it)."""
     mesh = ek.make_mesh(name, 7)
     w1, w2 = (np.random.default_rng(s).uniform(0.05, 0.95, mesh.n_edges) for s in (1, 2))
-    warm = ek.TutteSystem(mesh, name)
-    warm.solve(w1)
-    warm.solve(w1)
-    np.testing.assert_array_equal(warm.solve(w2), ek.TutteSystem(mesh, name).solve(w2))
+    for ordering in ("auto", "metis"):
+        warm = ek.TutteSystem(mesh, name, ordering=ordering)
+        warm.solve(w1)
+        warm.solve(w1)
+        np.testing.assert_array_equal(warm.solve(w2),
+                                      ek.TutteSystem(mesh, name, ordering=ordering).solve(w2))
+
+
+@pytest.mark.parametrize("name", ["442", "4*2", "o"])  # complex form, real form, gauge
+def test_every_ordering_equals_the_dense_solve(name):
+    """The fill-reducing ordering changes the factorisation, not the answer."""
+    mesh = ek.make_mesh(name, 12)
+    theta = random_theta(mesh.n_edges, 2.0, seed=6)
+    dense = None
+    for ordering in ("mmd", "metis", "auto"):
+        system = ek.TutteSystem(mesh, name, ordering=ordering)
+        w = ek.OrbifoldTutte(mesh, name).weights(theta).detach().numpy()
+        if dense is None:
+            dense = np.linalg.solve(system.matrix(w).toarray(), system.rhs).reshape(-1, 2)
+        np.testing.assert_allclose(system.solve(w), dense, rtol=0, atol=1e-12)
+        assert system.ordering_used == ordering or (
+            ordering == "auto" and system.ordering_used in ("mmd", "metis"))
+
+
+@pytest.mark.parametrize("name", ["333", "4*2"])  # complex form, real form
+def test_gradient_with_nested_dissection(name):
+    mesh = ek.make_mesh(name, 5)
+    system = ek.TutteSystem(mesh, name, ordering="metis")
+    emb = ek.OrbifoldTutte(mesh, name)
+    theta = random_theta(mesh.n_edges, 1.0, seed=3).requires_grad_()
+    fn = lambda t: ek.embedding.solve_tutte(system, emb.weights(t))  # noqa: E731
+    assert torch.autograd.gradcheck(fn, (theta,), eps=1e-6, atol=1e-7)
+    assert system.ordering_used == "metis"
+
+
+def test_auto_ordering_picks_the_cheaper_lu():
+    """At a size where nested dissection pays, auto takes it; the choice is made at the
+    fixed reference weights, so it never depends on the first solve."""
+    from escherkit.embedding import _lu_multiply_adds, _splu_natural
+    mesh = ek.make_mesh("442", 30)
+    costs = {}
+    for ordering in ("mmd", "metis"):
+        s = ek.TutteSystem(mesh, "442", ordering=ordering)
+        _, gather, rows, indptr = s.fill_ordering()
+        data = s._data(np.full(mesh.n_edges, 0.5))[gather]
+        size = s._pattern()[2]
+        costs[ordering] = _lu_multiply_adds(_splu_natural(
+            sp.csc_matrix((data, rows, indptr), shape=(size, size))))
+    picks = set()
+    for seed in range(2):
+        s = ek.TutteSystem(mesh, "442")
+        s.solve(np.random.default_rng(seed).uniform(0.05, 0.95, mesh.n_edges))
+        picks.add(s.ordering_used)
+    assert picks == {min(costs, key=costs.get)}
+
+
+def test_without_pymetis_auto_falls_back(monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "pymetis", None)  # import pymetis -> ImportError
+    mesh = ek.make_mesh("442", 8)
+    w = np.full(mesh.n_edges, 0.3)
+    s = ek.TutteSystem(mesh, "442")
+    V = s.solve(w)
+    assert s.ordering_used == "mmd"
+    np.testing.assert_allclose(
+        V, np.linalg.solve(s.matrix(w).toarray(), s.rhs).reshape(-1, 2), atol=1e-12)
+    with pytest.raises(ImportError, match="pymetis"):
+        ek.TutteSystem(mesh, "442", ordering="metis").solve(w)
+
+
+def test_bad_ordering_raises():
+    mesh = ek.make_mesh("442", 4)
+    with pytest.raises(ValueError, match=r"ordering must be one of 'auto'.*got 'amd'"):
+        ek.TutteSystem(mesh, "442", ordering="amd")
