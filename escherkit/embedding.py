@@ -26,6 +26,7 @@ from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
 ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
+METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -147,8 +148,9 @@ class TutteSystem:
 
     ``ordering`` picks the fill-reducing ordering of the sparse LU: ``"mmd"`` (SuperLU's
     minimum degree on ``A + A^T``), ``"metis"`` (METIS nested dissection, needs pymetis)
-    or ``"auto"`` (default): whichever of the two available gives the LU with fewer
-    multiply-adds at the reference weights 0.5 (:meth:`fill_ordering`).
+    or ``"auto"`` (default): nested dissection where it saves at least 20 % of the LU's
+    multiply-adds at the reference weights 0.5, else minimum degree
+    (:meth:`fill_ordering`).
     """
 
     def __init__(self, mesh: TileMesh, group: GroupSpec | str, ordering: str = "auto"):
@@ -295,6 +297,7 @@ class TutteSystem:
         self.complex = self._complex_form()
         self._ordering = None  # fill-reducing ordering, set by the first factorisation
         self.ordering_used = None  # which ordering was chosen ("mmd" or "metis")
+        self.ordering_costs = {}  # LU multiply-adds of each candidate ("auto" only)
 
     def _complex_form(self):
         """The system as n complex equations in z = x + iy, when it is C-linear.
@@ -351,8 +354,12 @@ class TutteSystem:
         ``(data[gather], rows_p, indptr_p)`` for the non-zeros ``data`` of ``A``.
         The candidates - SuperLU's minimum degree on ``A + A^T`` and, where pymetis is
         installed, METIS nested dissection - are factorised once at the fixed reference
-        weights 0.5 and the one with fewer multiply-adds in its LU wins, so the choice
-        depends on the pattern only (never on what was solved first).
+        weights 0.5; nested dissection is taken when its LU needs at most
+        ``METIS_GAIN`` (80 %) of the multiply-adds of minimum degree (on small systems the
+        two cost about the same and SuperLU runs the minimum-degree factors a little
+        faster; from about 80x80 vertices up nested dissection saves 25-50 % of the
+        work).  The choice depends on the pattern only, never on what was solved first;
+        ``ordering_costs`` keeps the multiply-adds of each candidate.
         """
         if self._ordering is not None:
             return self._ordering
@@ -368,18 +375,18 @@ class TutteSystem:
                 raise ImportError("ordering='metis' needs pymetis (pip install pymetis)")
             if perm is not None:
                 cands["metis"] = perm
-        best = None
+        orders, self.ordering_costs = {}, {}
         for name, perm in cands.items():
-            order = _gather_permuted(rows, indptr, size, perm)
-            if len(cands) == 1:
-                best = (name, order)
-                break
-            lu = _splu_natural(sp.csc_matrix((data[order[1]], order[2], order[3]),
-                                             shape=(size, size)))
-            cost = _lu_multiply_adds(lu)
-            if best is None or cost < best[0]:
-                best = (cost, name, order)
-        self.ordering_used, self._ordering = best[-2], best[-1]
+            orders[name] = order = _gather_permuted(rows, indptr, size, perm)
+            if len(cands) > 1:
+                lu = _splu_natural(sp.csc_matrix((data[order[1]], order[2], order[3]),
+                                                 shape=(size, size)))
+                self.ordering_costs[name] = _lu_multiply_adds(lu)
+        name = next(iter(cands))
+        if len(cands) > 1:
+            cost = self.ordering_costs
+            name = "metis" if cost["metis"] <= METIS_GAIN * cost["mmd"] else "mmd"
+        self.ordering_used, self._ordering = name, orders[name]
         return self._ordering
 
     def factorize(self, w: np.ndarray) -> Factorization:

@@ -224,25 +224,24 @@ def test_gradient_with_nested_dissection(name):
     assert system.ordering_used == "metis"
 
 
-def test_auto_ordering_picks_the_cheaper_lu():
-    """At a size where nested dissection pays, auto takes it; the choice is made at the
-    fixed reference weights, so it never depends on the first solve."""
-    from escherkit.embedding import _lu_multiply_adds, _splu_natural
-    mesh = ek.make_mesh("442", 30)
+def test_auto_ordering_picks_nested_dissection_where_it_saves_work():
+    """The choice follows the multiply-adds of the candidates' LU at the fixed reference
+    weights, so it never depends on the first solve."""
+    from escherkit.embedding import METIS_GAIN, _lu_multiply_adds, _splu_natural
+    mesh = ek.make_mesh("4*2", 60)
     costs = {}
     for ordering in ("mmd", "metis"):
-        s = ek.TutteSystem(mesh, "442", ordering=ordering)
+        s = ek.TutteSystem(mesh, "4*2", ordering=ordering)
         _, gather, rows, indptr = s.fill_ordering()
         data = s._data(np.full(mesh.n_edges, 0.5))[gather]
         size = s._pattern()[2]
         costs[ordering] = _lu_multiply_adds(_splu_natural(
             sp.csc_matrix((data, rows, indptr), shape=(size, size))))
-    picks = set()
+    assert costs["metis"] < METIS_GAIN * costs["mmd"]  # a real saving on this mesh
     for seed in range(2):
-        s = ek.TutteSystem(mesh, "442")
+        s = ek.TutteSystem(mesh, "4*2")
         s.solve(np.random.default_rng(seed).uniform(0.05, 0.95, mesh.n_edges))
-        picks.add(s.ordering_used)
-    assert picks == {min(costs, key=costs.get)}
+        assert s.ordering_used == "metis" and s.ordering_costs == costs
 
 
 def test_without_pymetis_auto_falls_back(monkeypatch):
