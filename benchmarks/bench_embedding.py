@@ -12,6 +12,7 @@ all of them alike), and the best round of each is reported:
   cheaper LU, see ``TutteSystem.fill_ordering``).
 
     .venv/bin/python benchmarks/bench_embedding.py [--groups 442,4*2] [--repeat 5] [--quick]
+        [--clock wall|cpu]
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def dense_step(emb, theta):
     return run
 
 
-def interleaved(fns, rounds, limit):
+def interleaved(fns, rounds, limit, clock=time.perf_counter):
     """Best time of each function over ``rounds`` rounds that call each one once (the
     functions named in ``limit`` only in the first ``limit[name]`` rounds)."""
     best = {k: float("inf") for k in fns}
@@ -63,9 +64,9 @@ def interleaved(fns, rounds, limit):
         for k, (fn, theta) in fns.items():
             if r >= limit.get(k, rounds):
                 continue
-            t = time.perf_counter()
+            t = clock()
             fn()
-            best[k] = min(best[k], time.perf_counter() - t)
+            best[k] = min(best[k], clock() - t)
             grads[k] = theta.grad.clone()
     return best, grads
 
@@ -76,11 +77,18 @@ def main(argv=None):
                     help="comma-separated groups (442: complex form, 4*2: real form)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="resolution 40 only")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall: elapsed time; cpu: CPU time of this process (steadier on a "
+                    "shared machine; the dense solve then runs on one thread)")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
+    clock = time.perf_counter
+    if args.clock == "cpu":
+        clock = time.process_time
+        torch.set_num_threads(1)
     resolutions = [40] if args.quick else [20, 40, 80, 160]
-    print(f"torch threads {torch.get_num_threads()}, best of interleaved rounds; ms per "
-          "forward + backward")
+    print(f"torch threads {torch.get_num_threads()}, {args.clock} clock, best of "
+          "interleaved rounds; ms per forward + backward")
     print(f"{'group':>6} {'res':>4} {'vertices':>8} {'order':>6} {'dense':>8} {'previous':>9} "
           f"{'new':>8} {'dense/new':>10} {'prev/new':>9}")
     for group in args.groups.split(","):
@@ -104,7 +112,8 @@ def main(argv=None):
                 if k != "dense":
                     fn()
             # the dense solve is slow: a few rounds of it suffice
-            best, grads = interleaved(fns, rounds, {"dense": max(1, args.repeat // 2)})
+            best, grads = interleaved(fns, rounds, {"dense": max(1, args.repeat // 2)},
+                                      clock)
             for k in fns:
                 assert torch.allclose(grads[k], grads["new"], rtol=1e-9, atol=1e-9), (
                     f"{k} and new disagree")

@@ -355,11 +355,12 @@ class TutteSystem:
         The candidates - SuperLU's minimum degree on ``A + A^T`` and, where pymetis is
         installed, METIS nested dissection - are factorised once at the fixed reference
         weights 0.5; nested dissection is taken when its LU needs at most
-        ``METIS_GAIN`` (80 %) of the multiply-adds of minimum degree (on small systems the
-        two cost about the same and SuperLU runs the minimum-degree factors a little
-        faster; from about 80x80 vertices up nested dissection saves 25-50 % of the
-        work).  The choice depends on the pattern only, never on what was solved first;
-        ``ordering_costs`` keeps the multiply-adds of each candidate.
+        ``METIS_GAIN`` (80 %) of the multiply-adds of minimum degree.  On small meshes the
+        two cost about the same and SuperLU runs the minimum-degree factors as fast or
+        faster; on large ones (mesh resolution 160: 27 % fewer multiply-adds for the
+        complex form, 49 % for the real form) nested dissection wins.  The choice depends
+        on the pattern only, never on what was solved first; ``ordering_costs`` keeps the
+        multiply-adds of each candidate.
         """
         if self._ordering is not None:
             return self._ordering
