@@ -6,10 +6,11 @@ all of them alike), and the best round of each is reported:
 
 * dense: what the paper's original code does, the same linear system built as a dense
   matrix and solved with ``torch.linalg.solve`` under autograd (where it fits: up to 40);
-* previous: the sparse adjoint path with SuperLU's minimum-degree ordering
-  (``TutteSystem(..., ordering="mmd")``, the path before the ordering choice);
+* previous: the sparse adjoint path as it was: SuperLU with its minimum-degree ordering
+  (``TutteSystem(..., ordering="mmd")``) and BLAS on as many threads as it likes;
 * new: the default system (``ordering="auto"``: METIS nested dissection where it gives a
-  cheaper LU, see ``TutteSystem.fill_ordering``).
+  cheaper LU, see ``TutteSystem.fill_ordering``), and SuperLU's BLAS on one thread for
+  systems of ``SERIAL_BLAS_MIN`` unknowns or more (``embedding._serial_blas``).
 
     .venv/bin/python benchmarks/bench_embedding.py [--groups 442,4*2] [--repeat 5] [--quick]
         [--clock wall|cpu]
@@ -24,14 +25,21 @@ import numpy as np
 import torch
 
 import escherkit as ek
+from escherkit import embedding
 from escherkit.embedding import solve_tutte
 
 
-def sparse_step(emb, system, theta):
+def sparse_step(emb, system, theta, serial_blas=True):
     def run():
         theta.grad = None
-        V = solve_tutte(system, emb.weights(theta))
-        (V ** 2).sum().backward()
+        saved = embedding.SERIAL_BLAS_MIN
+        if not serial_blas:  # the previous path let SuperLU's BLAS use all its threads
+            embedding.SERIAL_BLAS_MIN = float("inf")
+        try:
+            V = solve_tutte(system, emb.weights(theta))
+            (V ** 2).sum().backward()
+        finally:
+            embedding.SERIAL_BLAS_MIN = saved
     return run
 
 
@@ -102,7 +110,7 @@ def main(argv=None):
             for name in ("previous", "new"):
                 th = theta.clone().requires_grad_()
                 system = previous if name == "previous" else emb.system
-                fns[name] = (sparse_step(emb, system, th), th)
+                fns[name] = (sparse_step(emb, system, th, serial_blas=name == "new"), th)
             if res <= 40:
                 th = theta.clone().requires_grad_()
                 fns["dense"] = (dense_step(emb, th), th)

@@ -11,6 +11,7 @@ factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
 
 from __future__ import annotations
 
+import contextlib
 import weakref
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ from .mesh import TileMesh
 W_MIN, W_SPAN = 0.05, 0.9
 ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
 METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
+SERIAL_BLAS_MIN = 4000  # unknowns from which SuperLU's BLAS calls run on one thread
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -418,15 +420,43 @@ class TutteSystem:
 def _splu(A):
     # minimum degree on A + A^T and a preference for diagonal pivots: the equations of
     # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric
-    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+    with _serial_blas(A.shape[0]):
+        return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                         options={"SymmetricMode": True})
+
+
+_BLAS = None  # threadpoolctl controller of the loaded BLAS libraries (False: none)
+
+
+def _serial_blas(size: int):
+    """Context in which the BLAS that SuperLU calls runs on one thread (systems of at
+    least ``SERIAL_BLAS_MIN`` unknowns; a no-op below or without threadpoolctl).
+
+    SuperLU's supernodal updates call BLAS on small panels; a multithreaded OpenBLAS
+    gains nothing there, and on a busy machine its waiting threads spin: the complex
+    factorisation at mesh resolution 160 took 10 s instead of 0.85 s on the shared
+    2-core machine (about the time it takes unloaded).  One thread also keeps the
+    numbers independent of how many cores the BLAS sees.
+    """
+    global _BLAS
+    if size < SERIAL_BLAS_MIN:
+        return contextlib.nullcontext()
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _BLAS = False
+        else:
+            _BLAS = ThreadpoolController().select(user_api="blas")
+    return _BLAS.limit(limits=1) if _BLAS else contextlib.nullcontext()
 
 
 def _splu_natural(A):
     # A is already in its fill-reducing order: SuperLU keeps it (only its postorder of
     # the elimination tree) and pivots on the diagonal where it is large enough
-    return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+    with _serial_blas(A.shape[0]):
+        return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                         options={"SymmetricMode": True})
 
 
 def _metis_ordering(rows, indptr, size):
@@ -490,7 +520,8 @@ class Factorization:
         self.lu = _splu_natural(A)
 
     def _solve(self, b, trans="N"):
-        y = self.lu.solve(b[self.perm], trans=trans)
+        with _serial_blas(len(b)):
+            y = self.lu.solve(b[self.perm], trans=trans)
         out = np.empty_like(y)
         out[self.perm] = y
         return out

@@ -262,3 +262,28 @@ def test_bad_ordering_raises():
     mesh = ek.make_mesh("442", 4)
     with pytest.raises(ValueError, match=r"ordering must be one of 'auto'.*got 'amd'"):
         ek.TutteSystem(mesh, "442", ordering="amd")
+
+
+def test_large_systems_run_blas_on_one_thread(monkeypatch):
+    """Above SERIAL_BLAS_MIN unknowns SuperLU's BLAS runs on one thread (restored after);
+    the answer is the same as with the BLAS left alone."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from escherkit import embedding
+
+    def blas_threads():
+        return [d["num_threads"] for d in threadpoolctl.threadpool_info()
+                if d["user_api"] == "blas"]
+
+    before = blas_threads()
+    with embedding._serial_blas(embedding.SERIAL_BLAS_MIN):
+        assert blas_threads() and set(blas_threads()) == {1}
+    assert blas_threads() == before
+    with embedding._serial_blas(embedding.SERIAL_BLAS_MIN - 1):
+        assert blas_threads() == before
+    mesh = ek.make_mesh("4*2", 46)  # 2116 vertices: 4232 real unknowns
+    assert 2 * mesh.n_vertices >= embedding.SERIAL_BLAS_MIN
+    w = np.random.default_rng(3).uniform(0.05, 0.95, mesh.n_edges)
+    serial = ek.TutteSystem(mesh, "4*2").solve(w)
+    monkeypatch.setattr(embedding, "SERIAL_BLAS_MIN", 10 ** 9)
+    np.testing.assert_allclose(serial, ek.TutteSystem(mesh, "4*2").solve(w), rtol=0,
+                               atol=1e-12)
