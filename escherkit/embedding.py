@@ -28,7 +28,7 @@ from .mesh import TileMesh
 W_MIN, W_SPAN = 0.05, 0.9
 ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
 METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
-SERIAL_BLAS_MIN = 4000  # unknowns from which SuperLU's BLAS calls run on one thread
+SERIAL_BLAS_MIN = 2000  # unknowns from which SuperLU's BLAS calls run on one thread
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -425,7 +425,19 @@ def _splu(A):
                          options={"SymmetricMode": True})
 
 
-_BLAS = None  # threadpoolctl controller of the loaded BLAS libraries (False: none)
+_BLAS = None  # threadpoolctl controllers of the loaded BLAS libraries (() if none)
+
+
+@contextlib.contextmanager
+def _one_thread(libs):
+    saved = [lib.get_num_threads() for lib in libs]
+    for lib in libs:
+        lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, n in zip(libs, saved):
+            lib.set_num_threads(n)
 
 
 def _serial_blas(size: int):
@@ -433,10 +445,10 @@ def _serial_blas(size: int):
     least ``SERIAL_BLAS_MIN`` unknowns; a no-op below or without threadpoolctl).
 
     SuperLU's supernodal updates call BLAS on small panels; a multithreaded OpenBLAS
-    gains nothing there, and on a busy machine its waiting threads spin: the complex
-    factorisation at mesh resolution 160 took 10 s instead of 0.85 s on the shared
-    2-core machine (about the time it takes unloaded).  One thread also keeps the
-    numbers independent of how many cores the BLAS sees.
+    gains nothing there, and on a busy machine its waiting threads spin: on the shared
+    2-core machine the complex factorisation took 1.5 s instead of 73 ms at mesh
+    resolution 60 and 10 s instead of 0.85 s at 160 (one thread: about the time it takes
+    unloaded).  One thread also keeps the numbers independent of the BLAS's threads.
     """
     global _BLAS
     if size < SERIAL_BLAS_MIN:
@@ -445,10 +457,10 @@ def _serial_blas(size: int):
         try:
             from threadpoolctl import ThreadpoolController
         except ImportError:
-            _BLAS = False
+            _BLAS = ()
         else:
-            _BLAS = ThreadpoolController().select(user_api="blas")
-    return _BLAS.limit(limits=1) if _BLAS else contextlib.nullcontext()
+            _BLAS = tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
+    return _one_thread(_BLAS) if _BLAS else contextlib.nullcontext()
 
 
 def _splu_natural(A):

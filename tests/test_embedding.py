@@ -280,7 +280,7 @@ def test_large_systems_run_blas_on_one_thread(monkeypatch):
     assert blas_threads() == before
     with embedding._serial_blas(embedding.SERIAL_BLAS_MIN - 1):
         assert blas_threads() == before
-    mesh = ek.make_mesh("4*2", 46)  # 2116 vertices: 4232 real unknowns
+    mesh = ek.make_mesh("4*2", 34)  # 1156 vertices: 2312 real unknowns
     assert 2 * mesh.n_vertices >= embedding.SERIAL_BLAS_MIN
     w = np.random.default_rng(3).uniform(0.05, 0.95, mesh.n_edges)
     serial = ek.TutteSystem(mesh, "4*2").solve(w)
