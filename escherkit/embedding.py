@@ -26,9 +26,6 @@ from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
-ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
-METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
-SERIAL_BLAS_MIN = 2000  # unknowns from which SuperLU's BLAS calls run on one thread
 
 
 def weights_from_theta(theta: torch.Tensor) -> torch.Tensor:
@@ -415,6 +412,11 @@ class TutteSystem:
         mask = np.ones(2 * self.n, dtype=bool)
         mask[self.constraint_rows] = False
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
+
+
+ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
+METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
+SERIAL_BLAS_MIN = 2000  # unknowns from which SuperLU's BLAS calls run on one thread
 
 
 def _splu(A):
