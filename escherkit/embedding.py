@@ -12,6 +12,7 @@ factorises ``A(w)`` once (sparse LU) and keeps the factors for the adjoint solve
 
 from __future__ import annotations
 
+import contextlib
 import math
 import weakref
 from dataclasses import dataclass
@@ -183,13 +184,23 @@ class TutteSystem:
         Number of directed edges, i.e. of weights.
     constraint_rows : (r,) int64 ndarray
         Rows that hold boundary conditions (they do not depend on ``w``).
+
+    ``ordering`` picks the fill-reducing ordering of the sparse LU: ``"mmd"`` (SuperLU's
+    minimum degree on ``A + A^T``), ``"metis"`` (METIS nested dissection, needs pymetis)
+    or ``"auto"`` (default): nested dissection where it saves at least 20 % of the LU's
+    multiply-adds at the reference weights 0.5, else minimum degree
+    (:meth:`fill_ordering`).
     """
 
-    def __init__(self, mesh: TileMesh, group: GroupSpec | str):
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, ordering: str = "auto"):
         group = get_group(group)
         if group.is_deformed:
             raise ValueError(f"TutteSystem needs the canonical group, got a deformed "
                              f"{group.name}: use group.base and map positions by group.linear")
+        if ordering not in ORDERINGS:
+            raise ValueError(f"ordering must be one of {', '.join(map(repr, ORDERINGS))}, "
+                             f"got {ordering!r}")
+        self.ordering = ordering
         self.mesh, self.group = mesh, group
         self.roles = roles = vertex_roles(mesh, group)
         n, E = mesh.n_vertices, mesh.n_edges
@@ -327,6 +338,8 @@ class TutteSystem:
         self.coef_t = self.coef.T.tocsr()
         self.complex = self._complex_form()
         self._ordering = None  # fill-reducing ordering, set by the first factorisation
+        self.ordering_used = None  # which ordering was chosen ("mmd" or "metis")
+        self.ordering_costs = {}  # LU multiply-adds of each candidate ("auto" only)
 
     def _complex_form(self):
         """The system as n complex equations in z = x + iy, when it is C-linear.
@@ -386,6 +399,62 @@ class TutteSystem:
                              f"{hi / lo:.3g} (|w| in [{lo:.3g}, {hi:.3g}])")
         return arr
 
+    def _pattern(self):
+        """(rows, indptr, size) of the matrix that is factorised (complex form if any)."""
+        c = self.complex
+        if c is None:
+            return self.rows, self.indptr, 2 * self.n
+        return c["rows"], c["indptr"], self.n
+
+    def _data(self, w: np.ndarray) -> np.ndarray:
+        c = self.complex
+        if c is None:
+            return self.const + self.coef @ w
+        return c["const"] + c["coef"] @ w
+
+    def fill_ordering(self):
+        """The fill-reducing ordering of the system, computed once from its pattern.
+
+        Returns ``(perm, gather, rows_p, indptr_p)``: ``P A P^T`` in CSC is
+        ``(data[gather], rows_p, indptr_p)`` for the non-zeros ``data`` of ``A``.
+        The candidates - SuperLU's minimum degree on ``A + A^T`` and, where pymetis is
+        installed, METIS nested dissection - are factorised once at the fixed reference
+        weights 0.5; nested dissection is taken when its LU needs at most
+        ``METIS_GAIN`` (80 %) of the multiply-adds of minimum degree.  On small meshes the
+        two cost about the same and SuperLU runs the minimum-degree factors as fast or
+        faster; on large ones (mesh resolution 160: 27 % fewer multiply-adds for the
+        complex form, 49 % for the real form) nested dissection wins.  The choice depends
+        on the pattern only, never on what was solved first; ``ordering_costs`` keeps the
+        multiply-adds of each candidate.
+        """
+        if self._ordering is not None:
+            return self._ordering
+        rows, indptr, size = self._pattern()
+        data = self._data(np.full(self.n_edges, 0.5))
+        A = sp.csc_matrix((data, rows, indptr), shape=(size, size))
+        cands = {}
+        if self.ordering in ("auto", "mmd"):
+            cands["mmd"] = np.argsort(_splu(A).perm_c)
+        if self.ordering in ("auto", "metis"):
+            perm = _metis_ordering(rows, indptr, size)
+            if perm is None and self.ordering == "metis":
+                raise ImportError("ordering='metis' needs pymetis (pip install pymetis)")
+            if perm is not None:
+                cands["metis"] = perm
+        orders, self.ordering_costs = {}, {}
+        for name, perm in cands.items():
+            orders[name] = order = _gather_permuted(rows, indptr, size, perm)
+            if len(cands) > 1:
+                lu = _splu_natural(sp.csc_matrix((data[order[1]], order[2], order[3]),
+                                                 shape=(size, size)))
+                self.ordering_costs[name] = _lu_multiply_adds(lu)
+        name = next(iter(cands))
+        if len(cands) > 1:
+            cost = self.ordering_costs
+            name = "metis" if cost["metis"] <= METIS_GAIN * cost["mmd"] else "mmd"
+        self.ordering_used, self._ordering = name, orders[name]
+        return self._ordering
+
     def factorize(self, w: np.ndarray) -> Factorization:
         """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve.
 
@@ -420,11 +489,103 @@ class TutteSystem:
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
 
 
+ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
+METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
+SERIAL_BLAS_MIN = 2000  # unknowns from which SuperLU's BLAS calls run on one thread
+
+
 def _splu(A):
     # minimum degree on A + A^T and a preference for diagonal pivots: the equations of
     # each vertex sit on the diagonal (see TutteSystem), the pattern is nearly symmetric
-    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+    with _serial_blas(A.shape[0]):
+        return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                         options={"SymmetricMode": True})
+
+
+_BLAS = None  # threadpoolctl controllers of the loaded BLAS libraries (() if none)
+
+
+@contextlib.contextmanager
+def _one_thread(libs):
+    saved = [lib.get_num_threads() for lib in libs]
+    for lib in libs:
+        lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, n in zip(libs, saved):
+            lib.set_num_threads(n)
+
+
+def _serial_blas(size: int):
+    """Context in which the BLAS that SuperLU calls runs on one thread (systems of at
+    least ``SERIAL_BLAS_MIN`` unknowns; a no-op below or without threadpoolctl).
+
+    SuperLU's supernodal updates call BLAS on small panels; a multithreaded OpenBLAS
+    gains nothing there, and on a busy machine its waiting threads spin: on the shared
+    2-core machine the complex factorisation took 1.5 s instead of 73 ms at mesh
+    resolution 60 and 10 s instead of 0.85 s at 160 (one thread: about the time it takes
+    unloaded).  One thread also keeps the numbers independent of the BLAS's threads.
+    """
+    global _BLAS
+    if size < SERIAL_BLAS_MIN:
+        return contextlib.nullcontext()
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _BLAS = ()
+        else:
+            _BLAS = tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
+    return _one_thread(_BLAS) if _BLAS else contextlib.nullcontext()
+
+
+def _splu_natural(A):
+    # A is already in its fill-reducing order: SuperLU keeps it (only its postorder of
+    # the elimination tree) and pivots on the diagonal where it is large enough
+    with _serial_blas(A.shape[0]):
+        return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                         options={"SymmetricMode": True})
+
+
+def _metis_ordering(rows, indptr, size):
+    """METIS nested dissection of the pattern of ``A + A^T`` (fixed seed), or None
+    without pymetis."""
+    try:
+        import pymetis
+    except ImportError:
+        return None
+    cols = np.repeat(np.arange(size), np.diff(indptr))
+    off = rows != cols
+    G = sp.csr_matrix((np.ones(2 * int(off.sum())),
+                       (np.concatenate([rows[off], cols[off]]),
+                        np.concatenate([cols[off], rows[off]]))), shape=(size, size))
+    G.sum_duplicates()
+    xadj, adjncy = G.indptr.astype(np.int64), G.indices.astype(np.int64)
+    opts = pymetis.Options(seed=0)
+    if hasattr(pymetis, "CSRAdjacency"):
+        perm, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(xadj, adjncy), options=opts)
+    else:  # older pymetis
+        perm, _ = pymetis.nested_dissection(xadj=xadj, adjncy=adjncy, options=opts)
+    perm = np.asarray(perm, dtype=np.int64)
+    if not np.array_equal(np.sort(perm), np.arange(size)):
+        raise RuntimeError("pymetis returned an invalid permutation")
+    return perm
+
+
+def _gather_permuted(rows, indptr, size, perm):
+    """``(perm, gather, rows_p, indptr_p)`` with ``P A P^T = (data[gather], rows_p,
+    indptr_p)`` in CSC, ``P`` taking row/column ``perm[k]`` of ``A`` to ``k``."""
+    tag = sp.csc_matrix((np.arange(1.0, len(rows) + 1), rows, indptr),
+                        shape=(size, size))[perm][:, perm].tocsc()
+    tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
+    return perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr
+
+
+def _lu_multiply_adds(lu) -> int:
+    """Multiply-adds of the right-looking LU with the factors' pattern."""
+    L, U = lu.L.tocsc(), lu.U.tocsr()
+    return int(np.dot(np.diff(L.indptr) - 1, np.diff(U.indptr) - 1))
 
 
 class Factorization:
@@ -433,35 +594,23 @@ class Factorization:
     ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
     g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
     ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
-    The fill-reducing ordering P depends only on the sparsity pattern: it is computed at
-    the first factorisation of a system; later ones assemble ``P A P^T`` directly (one
-    gather of the non-zeros) and factorise it as it is.
+    The fill-reducing ordering P depends only on the sparsity pattern: it is computed once
+    per system (:meth:`TutteSystem.fill_ordering`); every factorisation assembles
+    ``P A P^T`` directly (one gather of the non-zeros) and factorises it as it is, so
+    every solve takes the same numerical path.
     """
 
     def __init__(self, system: TutteSystem, w: np.ndarray):
         self.system = s = system
-        c = s.complex
-        if c is None:
-            data, rows, indptr, size = s.const + s.coef @ w, s.rows, s.indptr, 2 * s.n
-        else:
-            data, rows, indptr, size = (c["const"] + c["coef"] @ w, c["rows"], c["indptr"],
-                                        s.n)
-        if s._ordering is None:
-            # the ordering, once per system, from a first factorisation; every solve then
-            # takes the same path, so results do not depend on what was solved before
-            perm = np.argsort(_splu(sp.csc_matrix((data, rows, indptr),
-                                                  shape=(size, size))).perm_c)
-            tag = sp.csc_matrix((np.arange(1.0, len(data) + 1), rows, indptr),
-                                shape=(size, size))[perm][:, perm].tocsc()
-            tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
-            s._ordering = (perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr)
-        self.perm, gather, rows_p, indptr_p = s._ordering
+        data = s._data(w)
+        size = s._pattern()[2]
+        self.perm, gather, rows_p, indptr_p = s.fill_ordering()
         A = sp.csc_matrix((data[gather], rows_p, indptr_p), shape=(size, size))
-        self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
-                            options={"SymmetricMode": True})
+        self.lu = _splu_natural(A)
 
     def _solve(self, b, trans="N"):
-        y = self.lu.solve(b[self.perm], trans=trans)
+        with _serial_blas(len(b)):
+            y = self.lu.solve(b[self.perm], trans=trans)
         out = np.empty_like(y)
         out[self.perm] = y
         return out
