@@ -1,0 +1,472 @@
+"""Sweeps: a grid of runs, one run folder each, on Ray (a laptop or a cluster) or in-process.
+
+    import escherkit as ek
+    spec = {"base": {"guidance": {"kind": "image", "target": "bird"}, "steps": 400},
+            "grid": {"group": ["632", "442"], "seed": [0, 1, 2]}}
+    df = ek.sweep(spec, "runs/my_sweep")            # local Ray: all CPUs and GPUs
+    df = ek.sweep(spec, "/shared/sweep", address="auto")   # an existing Ray cluster
+
+A sweep root holds one folder per config (named by its group and a hash of its fields, so a
+config keeps its folder when the list changes), ``sweep.json`` (the sweep's state, written
+atomically after every change) and ``results.csv`` (one row per config: labels, config
+fields, ``status``, ``error``, ``run_dir``, ``seconds``, ``reused`` and the metrics of
+:func:`escherkit.metrics.tile_metrics`).
+
+Running a sweep again does only what is missing: a run whose folder holds its result and
+metrics is reused, an interrupted run resumes from its checkpoint (exact resume, the same
+numbers as an uninterrupted run), a failed run is tried again (``retry_failed``).  A run
+whose worker process dies is retried by Ray (``retries``) and resumes from its checkpoint;
+a run that raises is recorded as failed with its message and the others go on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import socket
+import time
+import traceback
+import warnings
+from pathlib import Path
+
+from .atomic import atomic_write_text
+from .optimize import CHECKPOINT, OptimizeConfig, OptimizeResult
+
+__all__ = ["expand", "load_run", "run_name", "sweep"]
+
+STATE = "sweep.json"
+RESULTS = "results.csv"
+METRICS = "metrics.json"
+ATTEMPT = "attempt.json"
+ERROR = "error.txt"
+#: Ray task options a ``resources`` dict may set.
+RESOURCE_KEYS = ("num_cpus", "num_gpus", "memory", "resources", "accelerator_type")
+SPEC_KEYS = ("base", "grid", "configs")
+
+
+# ------------------------------------------------------------------------------ specs
+def _config(item, where: str) -> OptimizeConfig:
+    if isinstance(item, OptimizeConfig):
+        return item
+    if isinstance(item, dict):
+        try:
+            return OptimizeConfig.from_dict(item)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}: {err}") from None
+    raise TypeError(f"{where}: expected an OptimizeConfig or a dict of its fields, got "
+                    f"{type(item).__name__}")
+
+
+def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
+    """The runs of a sweep spec, as ``(labels, config)`` pairs in order.
+
+    ``spec`` is one of
+
+    - a list of :class:`OptimizeConfig` or dicts of its fields;
+    - a dict with any of ``base`` (fields shared by every run), ``configs`` (a list of
+      dicts, each merged over ``base``) and ``grid`` (``{field: [values]}``: the cartesian
+      product, the last key varying fastest; a dict value ``{label: {field: value}}`` is an
+      axis of named variants, and its key becomes a label column of the results);
+    - a path to a JSON file holding either of the above.
+    """
+    if isinstance(spec, (str, os.PathLike)):
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"sweep spec: no such file {str(path)!r}")
+        try:
+            spec = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"sweep spec {str(path)!r} is not valid JSON: {err}") from None
+    if isinstance(spec, OptimizeConfig):
+        spec = [spec]
+    if isinstance(spec, (list, tuple)):
+        return [({}, _config(c, f"configs[{i}]")) for i, c in enumerate(spec)]
+    if not isinstance(spec, dict):
+        raise TypeError(f"sweep spec: expected a list of configs, a dict with keys "
+                        f"{list(SPEC_KEYS)} or a JSON file, got {type(spec).__name__}")
+    unknown = set(spec) - set(SPEC_KEYS)
+    if unknown:
+        raise ValueError(f"sweep spec: unknown keys {sorted(unknown)}; expected some of "
+                         f"{list(SPEC_KEYS)}")
+    base = spec.get("base", {})
+    if isinstance(base, OptimizeConfig):
+        base = base.to_dict()
+    if not isinstance(base, dict):
+        raise ValueError(f"sweep spec: 'base' must be a dict of config fields, got {base!r}")
+    configs = spec.get("configs", [{}])
+    if not isinstance(configs, (list, tuple)) or not configs:
+        raise ValueError(f"sweep spec: 'configs' must be a non-empty list, got {configs!r}")
+    grid = spec.get("grid", {})
+    if not isinstance(grid, dict):
+        raise ValueError(f"sweep spec: 'grid' must be a dict of axes, got {grid!r}")
+    fields = {f.name for f in dataclasses.fields(OptimizeConfig)}
+    axes = []
+    for key, values in grid.items():
+        if isinstance(values, dict):
+            if key in fields:
+                raise ValueError(f"sweep spec: grid axis {key!r} is a config field, so it "
+                                 f"takes a list of values, got a dict")
+            bad = [k for k, v in values.items() if not isinstance(v, dict)]
+            if bad or not values:
+                raise ValueError(f"sweep spec: named-variant axis {key!r} must map labels to "
+                                 f"dicts of config fields, got {values!r}")
+            axes.append([({key: label}, change) for label, change in values.items()])
+        elif isinstance(values, (list, tuple)) and values:
+            if key not in fields:
+                raise ValueError(f"sweep spec: grid axis {key!r} is not a config field; "
+                                 f"expected one of {sorted(fields)} (or a dict of named "
+                                 f"variants)")
+            axes.append([({}, {key: v}) for v in values])
+        else:
+            raise ValueError(f"sweep spec: grid axis {key!r} must be a non-empty list (or a "
+                             f"dict of named variants), got {values!r}")
+    out = []
+    for j, item in enumerate(configs):
+        item = item.to_dict() if isinstance(item, OptimizeConfig) else item
+        if not isinstance(item, dict):
+            raise ValueError(f"sweep spec: configs[{j}] must be a dict, got {item!r}")
+        for combo in itertools.product(*axes):
+            labels, fields_ = {}, {**base, **item}
+            for lab, change in combo:
+                labels.update(lab)
+                fields_.update(change)
+            out.append((labels, _config(fields_, f"sweep spec run {len(out)}")))
+    return out
+
+
+def config_hash(config: OptimizeConfig) -> str:
+    """12 hex digits identifying what a run computes (every field but checkpoint_every)."""
+    d = config.to_dict()
+    d.pop("checkpoint_every")
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def run_name(config: OptimizeConfig) -> str:
+    """The run folder's name: the group (``*`` spelled ``star``) and the config's hash."""
+    group = config.group.replace("*", "star").replace("/", "-")
+    return f"{group}-{config_hash(config)}"
+
+
+# ----------------------------------------------------------------------- one run
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def _complete(run_dir: Path, want_metrics: bool) -> bool:
+    return (run_dir / "result.json").is_file() and (
+        not want_metrics or _read_json(run_dir / METRICS) is not None)
+
+
+def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None) -> dict:
+    """Run (or resume, or only measure) one config in its folder; never raises for a failing
+    run: returns ``{"status": "done" | "failed", ...}``.  Runs in a Ray worker or in-process."""
+    import torch
+
+    from .metrics import tile_metrics
+    from .optimize import optimize
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    previous = _read_json(run / ATTEMPT) or {}
+    attempt = {"attempt": int(previous.get("attempt", 0)) + 1, "host": socket.gethostname(),
+               "pid": os.getpid(), "started": time.time()}
+    atomic_write_text(run / ATTEMPT, json.dumps(attempt))
+    t0 = time.perf_counter()
+    try:
+        cfg = OptimizeConfig.from_dict(config)
+        if (run / "result.json").is_file():
+            result = load_run(run)
+        else:
+            result = optimize(cfg, out_dir=run, resume=(run / CHECKPOINT).is_file(),
+                              progress=False)
+        metrics = tile_metrics(result) if want_metrics else {}
+        atomic_write_text(run / METRICS, json.dumps(metrics, indent=2))
+    except Exception as err:  # a failing run is a result of the sweep, not its end
+        atomic_write_text(run / ERROR, traceback.format_exc())
+        return {"status": "failed", "error": f"{type(err).__name__}: {err}",
+                "seconds": time.perf_counter() - t0, "host": attempt["host"]}
+    with contextlib.suppress(FileNotFoundError):
+        (run / ERROR).unlink()
+    return {"status": "done", "error": "", "seconds": time.perf_counter() - t0,
+            "metrics": metrics, "host": attempt["host"]}
+
+
+def load_run(run_dir) -> OptimizeResult:
+    """The result of a finished run folder (config.json and params.pt; no code is executed
+    on loading, tensors only)."""
+    import numpy as np
+    import torch
+
+    from .checks import check_tile
+    from .embedding import OrbifoldTutte
+    from .groups import get_group
+    from .mesh import make_mesh
+
+    run = Path(run_dir)
+    missing = [n for n in ("config.json", "params.pt") if not (run / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{run} is not a finished run: expected config.json and "
+                                f"params.pt, missing {missing}")
+    cfg = OptimizeConfig.from_dict(json.loads((run / "config.json").read_text()))
+    params = torch.load(run / "params.pt", weights_only=True)
+    group = get_group(cfg.group)
+    mesh = make_mesh(group, cfg.mesh_resolution)
+    emb = OrbifoldTutte(mesh, group, laplacian=cfg.laplacian)
+    with torch.no_grad():
+        emb.theta.copy_(params["theta"])
+        V = emb().detach().cpu().numpy()
+        tex = (0.05 + 0.9 * torch.sigmoid(params["texture_logits"])).cpu().numpy()
+    history = []
+    if (run / "history.csv").is_file():
+        with open(run / "history.csv", newline="") as f:
+            history = [{k: float(v) for k, v in row.items() if v != ""}
+                       for row in csv.DictReader(f)]
+    return OptimizeResult(mesh, group, V, float(params["phi"]),
+                          emb.theta.detach().numpy().astype(np.float64), tex, history,
+                          check_tile(mesh, group, V), run, cfg)
+
+
+# ---------------------------------------------------------------------------- sweep
+def _resources(config: OptimizeConfig, resources) -> dict:
+    if callable(resources):
+        res = resources(config)
+    elif resources is not None:
+        res = resources
+    elif str(config.device).startswith("cuda"):
+        res = {"num_cpus": 1, "num_gpus": 1}
+    else:
+        res = {"num_cpus": 1}
+    if not isinstance(res, dict) or set(res) - set(RESOURCE_KEYS):
+        raise ValueError(f"resources: expected a dict with keys among {list(RESOURCE_KEYS)} "
+                         f"(or a callable returning one), got {res!r}")
+    return dict(res)
+
+
+def _flat(config: OptimizeConfig) -> dict:
+    row = {}
+    for k, v in config.to_dict().items():
+        if isinstance(v, dict):
+            row.update({f"{k}.{kk}": (json.dumps(vv) if isinstance(vv, (list, dict)) else vv)
+                        for kk, vv in v.items()})
+        else:
+            row[k] = v
+    return row
+
+
+class _State:
+    """The sweep's own record (``sweep.json``), rewritten atomically on every change."""
+
+    def __init__(self, root: Path, entries):
+        self.path = root / STATE
+        old = _read_json(self.path) or {}
+        self.previous = {r["name"]: r for r in old.get("runs", []) if "name" in r}
+        self.runs = [{"name": name, "run_dir": name, "labels": labels,
+                      "config": cfg.to_dict(), "status": "pending", "error": "",
+                      "seconds": None, "reused": False}
+                     for labels, cfg, name in entries]
+        self.metrics: list[dict] = [{} for _ in self.runs]
+
+    def save(self) -> None:
+        atomic_write_text(self.path, json.dumps({"version": 1, "updated": time.time(),
+                                                 "runs": self.runs}, indent=1))
+
+
+def sweep(configs, out_dir, address: str | None = None, workers: int | None = None, *,
+          resources=None, metrics: bool = True, retries: int = 3, retry_failed: bool = True,
+          backend: str | None = None, progress: bool = True):
+    """Run every config of a sweep, each in its own folder under ``out_dir``.
+
+    Parameters
+    ----------
+    configs : list, dict or path
+        A list of :class:`OptimizeConfig` (or dicts), a grid spec or a JSON file of either
+        (see :func:`expand`).
+    out_dir : path
+        The sweep root (on a cluster: storage that every node sees at the same path).
+    address : str, optional
+        A Ray cluster to join (``"auto"``, ``"ray://head:10001"``, ...).  ``None``: the
+        Ray instance this process already joined, else a new local one (all CPUs and GPUs).
+    workers : int, optional
+        At most this many runs at a time (default: as many as the resources allow).
+    resources : dict or callable(config) -> dict, optional
+        Ray resources per run (``num_cpus``, ``num_gpus``, ``memory``, ``resources``,
+        ``accelerator_type``).  Default: one GPU (and one CPU) for a CUDA config, one CPU
+        otherwise.  A run uses as many torch threads as its ``num_cpus``.
+    metrics : bool
+        Compute :func:`escherkit.metrics.tile_metrics` of every run (in its worker).
+    retries : int
+        Ray retries of a run whose worker process died (``max_retries``).
+    retry_failed : bool
+        Try the runs that failed in an earlier call again (else report them as failed).
+    backend : "ray", "local" or None
+        ``None``: Ray when it is installed, else in this process one run after another (with
+        a warning).  ``"local"``: in this process, without Ray.
+    progress : bool
+        A progress bar of runs done / total and failures.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per config, in order: its labels (named-variant axes), its fields
+        (``guidance`` flattened to ``guidance.kind`` ...), ``status`` ("done", "failed" or,
+        after a Ctrl-C, "pending"), ``error``, ``run_dir``, ``seconds``, ``reused`` and the
+        metrics.  Also written to ``out_dir/results.csv``.
+
+    A KeyboardInterrupt cancels the runs in flight (each saves a checkpoint), writes the
+    state and the table of what is finished, and re-raises; call ``sweep`` again to go on.
+    """
+    if backend not in (None, "ray", "local"):
+        raise ValueError(f"backend: expected 'ray', 'local' or None, got {backend!r}")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers: expected a positive int or None, got {workers!r}")
+    if not isinstance(retries, int) or retries < 0:
+        raise ValueError(f"retries: expected a non-negative int, got {retries!r}")
+    runs = expand(configs)
+    if not runs:
+        raise ValueError("sweep: no configs given")
+    names = [run_name(cfg) for _, cfg in runs]
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in seen:
+            raise ValueError(f"sweep: configs {seen[n]} and {i} are the same run ({n}); "
+                             "give each run a different field (e.g. seed)")
+        seen[n] = i
+    for _, cfg in runs:
+        _resources(cfg, resources)  # fail before anything runs
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    state = _State(root, [(lab, cfg, n) for (lab, cfg), n in zip(runs, names)])
+
+    todo = []
+    for i, r in enumerate(state.runs):
+        run = root / r["name"]
+        old = state.previous.get(r["name"], {})
+        if _complete(run, metrics):
+            r.update(status="done", reused=True, seconds=old.get("seconds"))
+            state.metrics[i] = _read_json(run / METRICS) if metrics else {}
+        elif old.get("status") == "failed" and not retry_failed:
+            r.update(status="failed", error=old.get("error", ""), reused=True)
+        else:
+            todo.append(i)
+    state.save()
+
+    if todo:
+        if backend is None:
+            try:
+                import ray  # noqa: F401
+
+                backend = "ray"
+            except ImportError:
+                if address is not None:
+                    raise ImportError("sweep: address= needs Ray; install it with "
+                                      "`pip install escherkit[cluster]`") from None
+                warnings.warn("Ray is not installed (pip install escherkit[cluster]): running "
+                              f"the sweep's {len(todo)} runs one after another in this "
+                              "process", stacklevel=2)
+                backend = "local"
+        elif backend == "local" and address is not None:
+            raise ValueError("sweep: address= needs backend='ray' (or None)")
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc="sweep", unit="run",
+               disable=not progress)
+    failed = sum(r["status"] == "failed" for r in state.runs)
+    bar.set_postfix(failed=failed)
+
+    def record(i: int, out: dict) -> None:
+        nonlocal failed
+        r = state.runs[i]
+        r.update(status=out["status"], error=out.get("error", ""),
+                 seconds=out.get("seconds"), host=out.get("host"))
+        state.metrics[i] = out.get("metrics", {}) if out["status"] == "done" else {}
+        failed += out["status"] == "failed"
+        state.save()
+        _write_results(root, state)
+        bar.update(1)
+        bar.set_postfix(failed=failed)
+
+    try:
+        if todo and backend == "local":
+            for i in todo:
+                state.runs[i]["status"] = "running"
+                state.save()
+                record(i, _execute(runs[i][1].to_dict(), str(root / names[i]), metrics, None))
+        elif todo:
+            _run_ray(todo, runs, names, root, state, record, address, workers, resources,
+                     metrics, retries)
+    except KeyboardInterrupt:
+        for r in state.runs:
+            if r["status"] == "running":
+                r["status"] = "pending"
+        state.save()
+        _write_results(root, state)
+        raise
+    finally:
+        bar.close()
+    return _write_results(root, state)
+
+
+def _run_ray(todo, runs, names, root, state, record, address, workers, resources, metrics,
+             retries) -> None:
+    import ray
+
+    own = not ray.is_initialized()
+    if own:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    pending: dict = {}
+    try:
+        task = ray.remote(_execute)
+        queue = list(todo)
+        limit = workers or len(queue)
+        while queue or pending:
+            while queue and len(pending) < limit:
+                i = queue.pop(0)
+                cfg = runs[i][1]
+                res = _resources(cfg, resources)
+                threads = max(1, int(res.get("num_cpus", 1)))
+                ref = task.options(max_retries=retries, retry_exceptions=False, **res).remote(
+                    cfg.to_dict(), str((root / names[i]).resolve()), metrics, threads)
+                pending[ref] = i
+                state.runs[i]["status"] = "running"
+            state.save()
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                i = pending.pop(ref)
+                try:
+                    out = ray.get(ref)
+                except ray.exceptions.RayError as err:  # worker died past its retries, ...
+                    out = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
+                record(i, out)
+    except KeyboardInterrupt:
+        for ref in pending:  # each run gets a KeyboardInterrupt and saves its checkpoint
+            ray.cancel(ref)
+        if pending:
+            ray.wait(list(pending), num_returns=len(pending), timeout=10)
+        raise
+    finally:
+        if own:
+            ray.shutdown()
+
+
+def _write_results(root: Path, state: _State):
+    import pandas as pd
+
+    rows = []
+    for r, m in zip(state.runs, state.metrics):
+        cfg = OptimizeConfig.from_dict(r["config"])
+        rows.append({**r["labels"], **_flat(cfg), "status": r["status"], "error": r["error"],
+                     "run_dir": str(root / r["name"]), "seconds": r["seconds"],
+                     "reused": r["reused"], **(m or {})})
+    df = pd.DataFrame(rows)
+    atomic_write_text(root / RESULTS, df.to_csv(index=False))
+    return df
