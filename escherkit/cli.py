@@ -1,4 +1,4 @@
-"""``escherkit`` command line: generate, escherize, render-tiling, groups."""
+"""``escherkit`` command line: generate, escherize, render-tiling, groups, sweep."""
 
 from __future__ import annotations
 
@@ -70,6 +70,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="PNG path (default: RUN_DIR/tiling_<size>.png)")
 
     sub.add_parser("groups", help="list the wallpaper groups")
+
+    w = sub.add_parser("sweep", help="run a grid of configs, one run folder each, on Ray (this "
+                       "machine or a cluster); again, it only does what is missing")
+    w.add_argument("spec", help="JSON file: a list of configs, or {\"base\": {...}, \"grid\": "
+                   "{field: [values]}, \"configs\": [...]}")
+    w.add_argument("--out", required=True, help="sweep root: run folders, results.csv")
+    w.add_argument("--address", help="Ray cluster to join, e.g. auto (default: a new local one)")
+    w.add_argument("--workers", type=int, help="at most N runs at a time (default: as the "
+                   "CPUs and GPUs allow)")
     return ap
 
 
@@ -98,6 +107,8 @@ def main(argv=None) -> int:
         return 0
     if args.command == "render-tiling":
         return _render_tiling(args)
+    if args.command == "sweep":
+        return _sweep(args)
     from .optimize import optimize
 
     if args.command == "generate":
@@ -152,6 +163,26 @@ def _render_tiling(args) -> int:
     save_png(out, img)
     print(f"wrote {out}")
     return 0
+
+
+def _sweep(args) -> int:
+    from .sweep import RESULTS, sweep
+
+    try:
+        df = sweep(args.spec, args.out, address=args.address, workers=args.workers)
+    except (ValueError, TypeError, FileNotFoundError, ImportError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to go on", file=sys.stderr)
+        return 130
+    failed = df[df["status"] == "failed"]
+    print(f"{len(df)} runs: {int((df['status'] == 'done').sum())} done "
+          f"({int(df['reused'].sum())} reused), {len(failed)} failed; table in "
+          f"{Path(args.out) / RESULTS}")
+    for run_dir, error in zip(failed["run_dir"], failed["error"]):
+        print(f"failed: {run_dir}: {error}", file=sys.stderr)
+    return 1 if len(failed) else 0
 
 
 class _NoGuidance:

@@ -1,0 +1,226 @@
+"""Sweeps on a local Ray instance (2 workers) and in-process: same numbers as runs done one by
+one, worker deaths and Ctrl-C survived, failures reported, finished work never redone."""
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import escherkit as ek
+from escherkit.cli import main as cli_main
+from escherkit.metrics import tile_metrics
+
+sw = sys.modules["escherkit.sweep"]  # the module (ek.sweep is the function)
+
+ray = pytest.importorskip("ray")
+
+TINY = {"guidance": {"kind": "image", "target": "bird"}, "mesh_resolution": 6,
+        "render_size": 32, "texture_size": 16, "batch_size": 1, "augment": False,
+        "steps": 6, "checkpoint_every": 3}
+GRID = {"base": TINY, "grid": {"group": ["442", "632"],
+                               "variant": {"full": {}, "rgb": {"rgb": True},
+                                           "fixed bg": {"random_background": False}}}}
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # what a 1-CPU Ray run uses
+    yield
+    torch.set_num_threads(n)
+
+
+def reference(cfg):
+    return ek.optimize(cfg, progress=False)
+
+
+def assert_same_run(run_dir, ref, metrics=None):
+    got = ek.load_run(run_dir)
+    assert np.array_equal(got.theta, ref.theta)
+    assert got.phi == ref.phi
+    assert np.array_equal(got.texture, ref.texture)
+    assert [r["loss"] for r in got.history] == [r["loss"] for r in ref.history]
+    assert [int(r["step"]) for r in got.history] == list(range(1, len(ref.history) + 1))
+    if metrics is not None:
+        want = tile_metrics(ref)
+        assert {k: metrics[k] for k in want} == want
+
+
+def snapshot(root):
+    return {str(p): p.stat().st_mtime_ns for p in Path(root).rglob("*") if p.is_file()
+            and p.name not in (sw.STATE, sw.RESULTS)}
+
+
+@pytest.fixture(scope="module")
+def finished(local_ray, tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    df = ek.sweep(GRID, root, workers=2, progress=False)
+    return root, df
+
+
+# ----------------------------------------------------------------------------- specs
+def test_expand_grid_order_labels_and_errors(tmp_path):
+    runs = sw.expand(GRID)
+    assert [(lab["variant"], c.group) for lab, c in runs][:4] == [
+        ("full", "442"), ("rgb", "442"), ("fixed bg", "442"), ("full", "632")]
+    assert runs[1][1].rgb and not runs[2][1].random_background and runs[0][1].steps == 6
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(GRID))
+    assert [c for _, c in sw.expand(path)] == [c for _, c in runs]
+    assert len({sw.run_name(c) for _, c in runs}) == 6
+    assert sw.run_name(ek.OptimizeConfig(group="*632")).startswith("star632-")
+    # checkpoint_every does not change what a run computes, so not its folder either
+    a = ek.OptimizeConfig(**{**TINY, "checkpoint_every": 1})
+    assert sw.run_name(a) == sw.run_name(ek.OptimizeConfig(**TINY))
+    with pytest.raises(ValueError, match="grid axis 'colour' is not a config field"):
+        sw.expand({"grid": {"colour": [1, 2]}})
+    with pytest.raises(ValueError, match=r"unknown keys \['grids'\]"):
+        sw.expand({"grids": {}})
+    with pytest.raises(ValueError, match="run 1: unknown config keys"):
+        sw.expand({"configs": [{}, {"stpes": 3}]})
+    with pytest.raises(ValueError, match="configs 0 and 1 are the same run"):
+        ek.sweep([TINY, dict(TINY)], tmp_path / "dup", backend="local")
+    with pytest.raises(ValueError, match="resources: expected a dict with keys"):
+        ek.sweep([TINY], tmp_path / "res", resources={"gpus": 1}, backend="local")
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        sw.expand(tmp_path / "missing.json")
+
+
+def test_default_resources_ask_a_gpu_for_cuda_runs():
+    assert sw._resources(ek.OptimizeConfig(device="cuda"), None) == {"num_cpus": 1,
+                                                                      "num_gpus": 1}
+    assert sw._resources(ek.OptimizeConfig(), None) == {"num_cpus": 1}
+    assert sw._resources(ek.OptimizeConfig(), lambda c: {"num_cpus": 2}) == {"num_cpus": 2}
+
+
+# ------------------------------------------------------------------------ on Ray
+def test_sweep_equals_runs_one_by_one(finished, one_thread):
+    root, df = finished
+    runs = sw.expand(GRID)
+    assert list(df["status"]) == ["done"] * 6 and not df["reused"].any()
+    assert list(df["variant"]) == [lab["variant"] for lab, _ in runs]
+    assert list(df["group"]) == [c.group for _, c in runs]
+    pids = set()
+    for (_, cfg), (_, row) in zip(runs, df.iterrows()):
+        assert_same_run(row["run_dir"], reference(cfg), row)
+        pids.add(json.loads((Path(row["run_dir"]) / sw.ATTEMPT).read_text())["pid"])
+    assert len(pids) >= 2 and os.getpid() not in pids  # in 2 worker processes
+    csv = pd.read_csv(root / sw.RESULTS)
+    assert list(csv["run_dir"]) == list(df["run_dir"])
+    assert np.array_equal(csv["loss"].to_numpy(), df["loss"].to_numpy())
+    state = json.loads((root / sw.STATE).read_text())
+    assert [r["status"] for r in state["runs"]] == ["done"] * 6
+
+
+def test_rerun_of_a_finished_sweep_does_no_work(finished):
+    root, df = finished
+    before = snapshot(root)
+    again = ek.sweep(GRID, root, workers=2, progress=False)
+    assert again["reused"].all() and list(again["status"]) == ["done"] * 6
+    assert snapshot(root) == before  # no run folder touched, no attempt made
+    cols = ["run_dir", "loss", "iou", "valid"]
+    assert again[cols].equals(df[cols])
+    assert cli_main(["sweep", str(_write_spec(root)), "--out", str(root)]) == 0
+    assert snapshot(root) == before
+
+
+def _write_spec(root):
+    path = Path(root).parent / "grid.json"
+    path.write_text(json.dumps(GRID))
+    return path
+
+
+def test_failing_config_is_reported_and_the_rest_complete(local_ray, tmp_path, capsys):
+    spec = {"base": TINY, "configs": [{"seed": 1}, {"guidance": {"kind": "image",
+                                                                 "target": "no-such-bird"}},
+                                      {"seed": 2}]}
+    df = ek.sweep(spec, tmp_path, workers=2, progress=False)
+    assert list(df["status"]) == ["done", "failed", "done"]
+    assert "no-such-bird" in df["error"][1] and df["error"][0] == ""
+    assert np.isnan(df["loss"][1]) and df["loss"][0] > 0
+    assert "Traceback" in (Path(df["run_dir"][1]) / sw.ERROR).read_text()
+    # the CLI says so too, and exits 1
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(spec))
+    assert cli_main(["sweep", str(path), "--out", str(tmp_path)]) == 1
+    out = capsys.readouterr()
+    assert "1 failed" in out.out and "no-such-bird" in out.err
+
+
+def test_killed_worker_is_retried_and_resumes_identically(local_ray, tmp_path, one_thread):
+    cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 100, "checkpoint_every": 10, "seed": s})
+            for s in (0, 1)]
+    killed = []
+
+    def killer():
+        deadline = time.time() + 60
+        while time.time() < deadline and not killed:
+            for run in tmp_path.glob("*-*"):
+                att = sw._read_json(run / sw.ATTEMPT)
+                if att and (run / sw.CHECKPOINT).exists() and not (run / "result.json").exists():
+                    os.kill(att["pid"], signal.SIGKILL)
+                    killed.append(run)
+                    break
+            time.sleep(0.05)
+
+    t = threading.Thread(target=killer)
+    t.start()
+    df = ek.sweep(cfgs, tmp_path, workers=2, progress=False)
+    t.join()
+    assert killed, "no run was caught in the middle"
+    assert list(df["status"]) == ["done", "done"]
+    attempts = [json.loads((Path(d) / sw.ATTEMPT).read_text())["attempt"] for d in df.run_dir]
+    assert max(attempts) >= 2
+    for cfg, d in zip(cfgs, df["run_dir"]):
+        assert_same_run(d, reference(cfg))
+
+
+# ------------------------------------------------------------------- in-process
+def test_without_ray_runs_in_process_with_a_note(tmp_path, monkeypatch, one_thread):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    cfgs = [{**TINY, "seed": 3}, {**TINY, "group": "632"}]
+    with pytest.warns(UserWarning, match="Ray is not installed"):
+        df = ek.sweep(cfgs, tmp_path, progress=False)
+    assert list(df["status"]) == ["done", "done"]
+    for c, d in zip(cfgs, df["run_dir"]):
+        assert_same_run(d, reference(ek.OptimizeConfig(**c)))
+    with pytest.raises(ImportError, match="address= needs Ray"):
+        ek.sweep([{**TINY, "seed": 4}], tmp_path, address="auto", progress=False)
+
+
+def test_ctrl_c_of_the_driver_keeps_state_and_resumes(tmp_path, monkeypatch, one_thread):
+    cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 8, "checkpoint_every": 2, "seed": s})
+            for s in (5, 6)]
+    step = ek.TileOptimizer.step
+
+    def interrupted(self):
+        if self.config.seed == 6 and self.step_count == 5:
+            raise KeyboardInterrupt
+        return step(self)
+
+    monkeypatch.setattr(ek.TileOptimizer, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ek.sweep(cfgs, tmp_path, backend="local", progress=False)
+    state = json.loads((tmp_path / sw.STATE).read_text())
+    assert [r["status"] for r in state["runs"]] == ["done", "pending"]
+    assert list(pd.read_csv(tmp_path / sw.RESULTS)["status"]) == ["done", "pending"]
+    monkeypatch.setattr(ek.TileOptimizer, "step", step)
+    df = ek.sweep(cfgs, tmp_path, backend="local", progress=False)
+    assert list(df["reused"]) == [True, False] and list(df["status"]) == ["done", "done"]
+    for cfg, d in zip(cfgs, df["run_dir"]):
+        assert_same_run(d, reference(cfg))
