@@ -19,7 +19,7 @@ from .embedding import (
 from .groups import GroupSpec, get_group, group_names
 from .mesh import TileMesh, make_mesh
 from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
-from .sweep import load_run, sweep
+from .sweep import load_metrics, load_run, sweep
 from .tiling import plot_tile, plot_tiling, tiling_image
 
 __version__ = "0.1.0"
@@ -27,7 +27,7 @@ __version__ = "0.1.0"
 __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
     "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "get_group", "group_names",
-    "load_run", "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta",
+    "load_metrics", "load_run", "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta",
     "signed_areas", "sweep", "theta_from_weights",
     "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",
 ]

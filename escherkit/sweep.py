@@ -37,7 +37,7 @@ from pathlib import Path
 from .atomic import atomic_write_text
 from .optimize import CHECKPOINT, OptimizeConfig, OptimizeResult
 
-__all__ = ["expand", "load_run", "run_name", "sweep"]
+__all__ = ["expand", "load_metrics", "load_run", "run_name", "sweep"]
 
 STATE = "sweep.json"
 RESULTS = "results.csv"
@@ -234,6 +234,15 @@ def load_run(run_dir) -> OptimizeResult:
     return OptimizeResult(mesh, group, V, float(params["phi"]),
                           emb.theta.detach().numpy().astype(np.float64), tex, history,
                           check_tile(mesh, group, V), run, cfg)
+
+
+def load_metrics(run_dir) -> dict:
+    """The :func:`escherkit.metrics.tile_metrics` of a run folder that a sweep measured."""
+    m = _read_json(Path(run_dir) / METRICS)
+    if m is None:
+        raise FileNotFoundError(f"{run_dir}: no {METRICS} (not measured by a sweep, or the "
+                                "run did not finish)")
+    return m
 
 
 # ---------------------------------------------------------------------------- sweep
