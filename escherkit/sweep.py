@@ -165,9 +165,14 @@ def _complete(run_dir: Path, want_metrics: bool) -> bool:
         not want_metrics or _read_json(run_dir / METRICS) is not None)
 
 
-def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None) -> dict:
+def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None,
+             return_files: bool = False) -> dict:
     """Run (or resume, or only measure) one config in its folder; never raises for a failing
-    run: returns ``{"status": "done" | "failed", ...}``.  Runs in a Ray worker or in-process."""
+    run: returns ``{"status": "done" | "failed", ...}``.  Runs in a Ray worker or in-process.
+
+    ``return_files``: ``run_dir`` is this node's scratch folder and the finished run's files
+    (all but the checkpoint) come back in ``out["files"]`` for the driver to write.
+    """
     import torch
 
     from .metrics import tile_metrics
@@ -175,6 +180,9 @@ def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None
 
     if threads is not None:
         torch.set_num_threads(threads)
+    in_ray = threads is not None
+    if in_ray and str(config.get("device", "cpu")).startswith("cuda:") and _ray_gpus():
+        config = {**config, "device": "cuda"}  # Ray made its GPU the only visible one
     run = Path(run_dir)
     run.mkdir(parents=True, exist_ok=True)
     previous = _read_json(run / ATTEMPT) or {}
@@ -193,12 +201,45 @@ def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None
         atomic_write_text(run / METRICS, json.dumps(metrics, indent=2))
     except Exception as err:  # a failing run is a result of the sweep, not its end
         atomic_write_text(run / ERROR, traceback.format_exc())
-        return {"status": "failed", "error": f"{type(err).__name__}: {err}",
-                "seconds": time.perf_counter() - t0, "host": attempt["host"]}
-    with contextlib.suppress(FileNotFoundError):
-        (run / ERROR).unlink()
-    return {"status": "done", "error": "", "seconds": time.perf_counter() - t0,
-            "metrics": metrics, "host": attempt["host"]}
+        out = {"status": "failed", "error": f"{type(err).__name__}: {err}",
+               "seconds": time.perf_counter() - t0, "host": attempt["host"]}
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            (run / ERROR).unlink()
+        out = {"status": "done", "error": "", "seconds": time.perf_counter() - t0,
+               "metrics": metrics, "host": attempt["host"]}
+    if return_files:
+        out["files"] = {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+                        if p.is_file() and p.name != CHECKPOINT and not p.name.startswith(".")}
+    return out
+
+
+def _ray_gpus() -> list:
+    try:
+        import ray
+
+        return ray.get_gpu_ids() if ray.is_initialized() else []
+    except (ImportError, RuntimeError):
+        return []
+
+
+def _scratch(root: Path, name: str) -> str:
+    """A worker node's own folder for a run whose files are returned through Ray (stable, so
+    a retry on the same node resumes from the checkpoint)."""
+    import tempfile
+
+    key = hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:10]
+    return str(Path(tempfile.gettempdir()) / "escherkit-sweep" / key / name)
+
+
+def _write_files(run: Path, files: dict) -> None:
+    from .atomic import atomic_open
+
+    for rel, data in files.items():
+        path = run / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, "wb") as f:
+            f.write(data)
 
 
 def load_run(run_dir) -> OptimizeResult:
@@ -292,7 +333,7 @@ class _State:
 
 def sweep(configs, out_dir, address: str | None = None, workers: int | None = None, *,
           resources=None, metrics: bool = True, retries: int = 3, retry_failed: bool = True,
-          backend: str | None = None, progress: bool = True):
+          return_files: bool = False, backend: str | None = None, progress: bool = True):
     """Run every config of a sweep, each in its own folder under ``out_dir``.
 
     Parameters
@@ -317,6 +358,11 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
         Ray retries of a run whose worker process died (``max_retries``).
     retry_failed : bool
         Try the runs that failed in an earlier call again (else report them as failed).
+    return_files : bool
+        For a cluster without shared storage: each run works in a scratch folder on its
+        worker's node and its files (all but the checkpoint) come back through Ray into
+        ``out_dir`` on this machine.  A retried run resumes only when it lands on the same
+        node; otherwise it starts again (same numbers, more time).
     backend : "ray", "local" or None
         ``None``: Ray when it is installed, else in this process one run after another (with
         a warning).  ``"local"``: in this process, without Ray.
@@ -394,6 +440,8 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
 
     def record(i: int, out: dict) -> None:
         nonlocal failed
+        if out.get("files"):
+            _write_files(root / names[i], out["files"])
         r = state.runs[i]
         r.update(status=out["status"], error=out.get("error", ""),
                  seconds=out.get("seconds"), host=out.get("host"))
@@ -412,7 +460,7 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
                 record(i, _execute(runs[i][1].to_dict(), str(root / names[i]), metrics, None))
         elif todo:
             _run_ray(todo, runs, names, root, state, record, address, workers, resources,
-                     metrics, retries)
+                     metrics, retries, return_files)
     except KeyboardInterrupt:
         for r in state.runs:
             if r["status"] == "running":
@@ -426,7 +474,7 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
 
 
 def _run_ray(todo, runs, names, root, state, record, address, workers, resources, metrics,
-             retries) -> None:
+             retries, return_files) -> None:
     import ray
 
     own = not ray.is_initialized()
@@ -443,8 +491,10 @@ def _run_ray(todo, runs, names, root, state, record, address, workers, resources
                 cfg = runs[i][1]
                 res = _resources(cfg, resources)
                 threads = max(1, int(res.get("num_cpus", 1)))
+                run_dir = _scratch(root, names[i]) if return_files else \
+                    str((root / names[i]).resolve())
                 ref = task.options(max_retries=retries, retry_exceptions=False, **res).remote(
-                    cfg.to_dict(), str((root / names[i]).resolve()), metrics, threads)
+                    cfg.to_dict(), run_dir, metrics, threads, return_files)
                 pending[ref] = i
                 state.runs[i]["status"] = "running"
             state.save()

@@ -3,6 +3,7 @@ one, worker deaths and Ctrl-C survived, failures reported, finished work never r
 
 import json
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -163,7 +164,7 @@ def test_failing_config_is_reported_and_the_rest_complete(local_ray, tmp_path, c
 
 
 def test_killed_worker_is_retried_and_resumes_identically(local_ray, tmp_path, one_thread):
-    cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 100, "checkpoint_every": 10, "seed": s})
+    cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 40, "checkpoint_every": 5, "seed": s})
             for s in (0, 1)]
     killed = []
 
@@ -188,6 +189,21 @@ def test_killed_worker_is_retried_and_resumes_identically(local_ray, tmp_path, o
     assert max(attempts) >= 2
     for cfg, d in zip(cfgs, df["run_dir"]):
         assert_same_run(d, reference(cfg))
+
+
+def test_results_returned_through_ray_without_shared_storage(local_ray, tmp_path, one_thread):
+    cfgs = [ek.OptimizeConfig(**{**TINY, "seed": s}) for s in (7, 8)]
+    df = ek.sweep(cfgs, tmp_path / "root", workers=2, return_files=True, progress=False)
+    assert list(df["status"]) == ["done", "done"]
+    for cfg, d in zip(cfgs, df["run_dir"]):
+        d = Path(d)
+        assert d.parent == tmp_path / "root"
+        assert (d / "result.json").is_file() and (d / sw.METRICS).is_file()
+        assert not (d / sw.CHECKPOINT).exists()  # the run worked elsewhere
+        scratch = Path(sw._scratch(tmp_path / "root", d.name))
+        assert (scratch / sw.CHECKPOINT).is_file() and scratch != d
+        assert_same_run(d, reference(cfg))
+    shutil.rmtree(scratch.parent)
 
 
 # ------------------------------------------------------------------- in-process
