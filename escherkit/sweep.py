@@ -28,7 +28,9 @@ import hashlib
 import itertools
 import json
 import os
+import signal
 import socket
+import threading
 import time
 import traceback
 import warnings
@@ -166,7 +168,7 @@ def _complete(run_dir: Path, want_metrics: bool) -> bool:
 
 
 def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None,
-             return_files: bool = False) -> dict:
+             return_files: bool = False, callback=None) -> dict:
     """Run (or resume, or only measure) one config in its folder; never raises for a failing
     run: returns ``{"status": "done" | "failed", ...}``.  Runs in a Ray worker or in-process.
 
@@ -196,7 +198,7 @@ def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None
             result = load_run(run)
         else:
             result = optimize(cfg, out_dir=run, resume=(run / CHECKPOINT).is_file(),
-                              progress=False)
+                              progress=False, callback=callback)
         metrics = tile_metrics(result) if want_metrics else {}
         atomic_write_text(run / METRICS, json.dumps(metrics, indent=2))
     except Exception as err:  # a failing run is a result of the sweep, not its end
@@ -377,8 +379,10 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
         after a Ctrl-C, "pending"), ``error``, ``run_dir``, ``seconds``, ``reused`` and the
         metrics.  Also written to ``out_dir/results.csv``.
 
-    A KeyboardInterrupt cancels the runs in flight (each saves a checkpoint), writes the
-    state and the table of what is finished, and re-raises; call ``sweep`` again to go on.
+    A Ctrl-C (KeyboardInterrupt) stops the runs in flight (in-process: at the end of the
+    step, with a checkpoint; on Ray: their processes, which resume from their last periodic
+    checkpoint, ``checkpoint_every``), writes the state and the table of what is finished,
+    and re-raises; call ``sweep`` again to go on with the same numbers.
     """
     if backend not in (None, "ray", "local"):
         raise ValueError(f"backend: expected 'ray', 'local' or None, got {backend!r}")
@@ -454,10 +458,13 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
 
     try:
         if todo and backend == "local":
-            for i in todo:
-                state.runs[i]["status"] = "running"
-                state.save()
-                record(i, _execute(runs[i][1].to_dict(), str(root / names[i]), metrics, None))
+            with _StepBoundaryInterrupt() as stop:
+                for i in todo:
+                    state.runs[i]["status"] = "running"
+                    state.save()
+                    record(i, _execute(runs[i][1].to_dict(), str(root / names[i]), metrics,
+                                       None, callback=stop))
+                    stop.check()
         elif todo:
             _run_ray(todo, runs, names, root, state, record, address, workers, resources,
                      metrics, retries, return_files)
@@ -471,6 +478,38 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
     finally:
         bar.close()
     return _write_results(root, state)
+
+
+class _StepBoundaryInterrupt:
+    """In-process runs: a Ctrl-C takes effect at the end of the current step (raised from the
+    step callback, so the checkpoint that optimize saves is a state between two steps); a
+    second Ctrl-C stops at once."""
+
+    def __init__(self):
+        self.requested = False
+        self.previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        return False
+
+    def _handler(self, signum, frame):
+        self.requested = True
+        print("sweep: stopping after this step (Ctrl-C again to stop at once)", flush=True)
+        signal.signal(signal.SIGINT, self.previous)
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def __call__(self, opt, row) -> None:
+        self.check()
 
 
 def _run_ray(todo, runs, names, root, state, record, address, workers, resources, metrics,
@@ -507,8 +546,10 @@ def _run_ray(todo, runs, names, root, state, record, address, workers, resources
                     out = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
                 record(i, out)
     except KeyboardInterrupt:
-        for ref in pending:  # each run gets a KeyboardInterrupt and saves its checkpoint
-            ray.cancel(ref)
+        # stop the runs' processes; each resumes from its last checkpoint (written between
+        # steps, so exactly) when the sweep is called again
+        for ref in pending:
+            ray.cancel(ref, force=True)
         if pending:
             ray.wait(list(pending), num_returns=len(pending), timeout=10)
         raise

@@ -222,20 +222,21 @@ def test_without_ray_runs_in_process_with_a_note(tmp_path, monkeypatch, one_thre
 def test_ctrl_c_of_the_driver_keeps_state_and_resumes(tmp_path, monkeypatch, one_thread):
     cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 8, "checkpoint_every": 2, "seed": s})
             for s in (5, 6)]
-    step = ek.TileOptimizer.step
+    render = ek.TileOptimizer.render
 
-    def interrupted(self):
-        if self.config.seed == 6 and self.step_count == 5:
-            raise KeyboardInterrupt
-        return step(self)
+    def interrupted(self, *args, **kwargs):  # Ctrl-C in the middle of step 6 of run 2,
+        if self.config.seed == 6 and self.step_count == 5:  # after its first random draw
+            signal.raise_signal(signal.SIGINT)
+        return render(self, *args, **kwargs)
 
-    monkeypatch.setattr(ek.TileOptimizer, "step", interrupted)
+    monkeypatch.setattr(ek.TileOptimizer, "render", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ek.sweep(cfgs, tmp_path, backend="local", progress=False)
     state = json.loads((tmp_path / sw.STATE).read_text())
     assert [r["status"] for r in state["runs"]] == ["done", "pending"]
     assert list(pd.read_csv(tmp_path / sw.RESULTS)["status"]) == ["done", "pending"]
-    monkeypatch.setattr(ek.TileOptimizer, "step", step)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    monkeypatch.setattr(ek.TileOptimizer, "render", render)
     df = ek.sweep(cfgs, tmp_path, backend="local", progress=False)
     assert list(df["reused"]) == [True, False] and list(df["status"]) == ["done", "done"]
     for cfg, d in zip(cfgs, df["run_dir"]):
