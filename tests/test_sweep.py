@@ -21,7 +21,10 @@ from escherkit.metrics import tile_metrics
 
 sw = sys.modules["escherkit.sweep"]  # the module (ek.sweep is the function)
 
-ray = pytest.importorskip("ray")
+try:
+    import ray
+except ImportError:  # the Ray tests are skipped, the in-process ones still run
+    ray = None
 
 TINY = {"guidance": {"kind": "image", "target": "bird"}, "mesh_resolution": 6,
         "render_size": 32, "texture_size": 16, "batch_size": 1, "augment": False,
@@ -33,6 +36,8 @@ GRID = {"base": TINY, "grid": {"group": ["442", "632"],
 
 @pytest.fixture(scope="module")
 def local_ray():
+    if ray is None:
+        pytest.skip("Ray is not installed (pip install escherkit[cluster])")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
