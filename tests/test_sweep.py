@@ -105,6 +105,7 @@ def test_expand_grid_order_labels_and_errors(tmp_path):
         ek.sweep([TINY], tmp_path / "res", resources={"gpus": 1}, backend="local")
     with pytest.raises(FileNotFoundError, match="no such file"):
         sw.expand(tmp_path / "missing.json")
+    assert cli_main(["sweep", str(tmp_path / "missing.json"), "--out", str(tmp_path)]) == 2
 
 
 def test_default_resources_ask_a_gpu_for_cuda_runs():
