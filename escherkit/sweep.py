@@ -419,22 +419,22 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
             todo.append(i)
     state.save()
 
-    if todo:
-        if backend is None:
-            try:
-                import ray  # noqa: F401
+    if todo and backend != "local":
+        try:
+            import ray  # noqa: F401
 
-                backend = "ray"
-            except ImportError:
-                if address is not None:
-                    raise ImportError("sweep: address= needs Ray; install it with "
-                                      "`pip install escherkit[cluster]`") from None
-                warnings.warn("Ray is not installed (pip install escherkit[cluster]): running "
-                              f"the sweep's {len(todo)} runs one after another in this "
-                              "process", stacklevel=2)
-                backend = "local"
-        elif backend == "local" and address is not None:
-            raise ValueError("sweep: address= needs backend='ray' (or None)")
+            backend = "ray"
+        except ImportError:
+            if address is not None or backend == "ray":
+                raise ImportError("sweep: Ray is not installed (needed for address= and "
+                                  "backend='ray'); install it with `pip install "
+                                  "escherkit[cluster]`") from None
+            warnings.warn("Ray is not installed (pip install escherkit[cluster]): running "
+                          f"the sweep's {len(todo)} runs one after another in this process",
+                          stacklevel=2)
+            backend = "local"
+    elif todo and address is not None:
+        raise ValueError("sweep: address= needs backend='ray' (or None)")
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc="sweep", unit="run",

@@ -221,7 +221,7 @@ def test_without_ray_runs_in_process_with_a_note(tmp_path, monkeypatch, one_thre
     assert list(df["status"]) == ["done", "done"]
     for c, d in zip(cfgs, df["run_dir"]):
         assert_same_run(d, reference(ek.OptimizeConfig(**c)))
-    with pytest.raises(ImportError, match="address= needs Ray"):
+    with pytest.raises(ImportError, match="Ray is not installed .needed for address="):
         ek.sweep([{**TINY, "seed": 4}], tmp_path, address="auto", progress=False)
 
 
