@@ -79,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--address", help="Ray cluster to join, e.g. auto (default: a new local one)")
     w.add_argument("--workers", type=int, help="at most N runs at a time (default: as the "
                    "CPUs and GPUs allow)")
+    w.add_argument("--return-files", action="store_true", help="cluster without shared "
+                   "storage: runs work on their node and send their files back to --out")
     return ap
 
 
@@ -169,7 +171,8 @@ def _sweep(args) -> int:
     from .sweep import RESULTS, sweep
 
     try:
-        df = sweep(args.spec, args.out, address=args.address, workers=args.workers)
+        df = sweep(args.spec, args.out, address=args.address, workers=args.workers,
+                   return_files=args.return_files)
     except (ValueError, TypeError, FileNotFoundError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
