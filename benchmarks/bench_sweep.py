@@ -42,7 +42,7 @@ def timed_sweep(grid, root, **kw):
     dt = time.perf_counter() - t
     if not (df["status"] == "done").all() or df["reused"].any():
         raise RuntimeError(f"benchmark sweep did not run every config afresh:\n{df}")
-    return dt, list(df["loss"])
+    return dt, list(df["loss"]), float(df["seconds"].sum())
 
 
 def _warm():
@@ -69,6 +69,7 @@ def main(argv=None):
     grid = spec(args.runs, args.steps, args.size, args.mesh)
     threads = torch.get_num_threads()
     t_seq, times = float("inf"), {w: float("inf") for w in args.workers}
+    busy = {}  # run seconds summed over the runs / wall time: runs in flight on average
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         ray.init(num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False)
@@ -81,12 +82,13 @@ def main(argv=None):
                      progress=False)  # first-call costs out of the baseline
             for k in range(args.rounds):  # modes alternate; the best of the rounds counts
                 torch.set_num_threads(1)
-                dt, ref = timed_sweep(grid, f"{tmp}/seq{k}", backend="local")
+                dt, ref, _ = timed_sweep(grid, f"{tmp}/seq{k}", backend="local")
                 t_seq = min(t_seq, dt)
                 torch.set_num_threads(threads)
                 for w in args.workers:
-                    dt, losses = timed_sweep(grid, f"{tmp}/ray{w}-{k}", workers=w)
-                    times[w] = min(times[w], dt)
+                    dt, losses, run_s = timed_sweep(grid, f"{tmp}/ray{w}-{k}", workers=w)
+                    if dt < times[w]:
+                        times[w], busy[w] = dt, run_s / dt
                     if losses != ref:
                         raise RuntimeError(f"{w} workers: losses differ from the in-process "
                                            "runs")
@@ -99,7 +101,7 @@ def main(argv=None):
           f"({t_seq / args.runs:.2f} s a run)")
     for w, t in times.items():
         print(f"Ray, {w} worker{'s' if w > 1 else ' '}              {t:7.2f} s  "
-              f"{t_seq / t:5.2f}x")
+              f"{t_seq / t:5.2f}x   {busy[w]:.2f} runs in flight on average")
     if 1 in times:
         print(f"Ray overhead per run          {1e3 * (times[1] - t_seq) / args.runs:7.0f} ms "
               f"(1 worker vs baseline)")
