@@ -27,6 +27,7 @@ from .lattice import (
 from .mesh import TileMesh, make_mesh
 from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
 from .runs import Run, load_run
+from .sweep import load_metrics, sweep
 from .tiling import colour_copies, plot_tile, plot_tiling, tiling_image
 
 __version__ = "0.1.0"
@@ -35,8 +36,8 @@ __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
     "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "colour_copies",
     "deform_group", "get_group", "group_names", "lattice_kind", "lattice_matrix",
-    "lattice_params_from_matrix", "load_run", "n_lattice_params", "Run",
+    "lattice_params_from_matrix", "load_metrics", "load_run", "n_lattice_params", "Run",
     "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta", "signed_areas",
-    "theta_from_weights",
+    "sweep", "theta_from_weights",
     "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",
 ]

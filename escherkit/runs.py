@@ -10,8 +10,10 @@ Nothing in the folder is executed: ``params.pt`` is read with
 
 from __future__ import annotations
 
+import csv
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,7 @@ from .mesh import TileMesh, make_mesh
 RUN_FILES = ("config.json", "params.pt", "mesh.obj", "result.json")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class Run:
     """A finished run, as saved.
 
@@ -51,6 +53,10 @@ class Run:
     result : dict
         ``result.json`` (steps, validity, final loss, ...).
     run_dir : Path
+    history : list of dict
+        ``history.csv``, one row per step (numbers as floats).
+    report : TileReport
+        :func:`escherkit.check_tile` of the saved tile (computed when first asked for).
     """
 
     mesh: TileMesh
@@ -63,6 +69,13 @@ class Run:
     lattice: np.ndarray
     result: dict
     run_dir: Path
+    history: list = field(default_factory=list)
+
+    @cached_property
+    def report(self):
+        from .checks import check_tile
+
+        return check_tile(self.mesh, self.group, self.V)
 
 
 def read_obj_vertices(path) -> tuple[np.ndarray, np.ndarray]:
@@ -167,4 +180,19 @@ def load_run(run_dir) -> Run:
     texture = (0.05 + 0.9 * torch.sigmoid(params["texture_logits"].float())).numpy()
     return Run(mesh=mesh, V=V, group=group, phi=float(params["phi"]), texture=texture,
                config=config, theta=theta.numpy(), lattice=group.linear.copy(), result=result,
-               run_dir=run_dir)
+               run_dir=run_dir, history=read_history(run_dir / "history.csv"))
+
+
+def read_history(path) -> list[dict]:
+    """Rows of a run's ``history.csv`` (numbers as floats; [] when there is none)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = []
+        for row in csv.DictReader(f):
+            try:
+                rows.append({k: float(v) for k, v in row.items() if v not in ("", None)})
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{path}: expected numbers in every column ({err})") from None
+        return rows
