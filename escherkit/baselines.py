@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ._optional import require
 from .guidance.base import LossGuidance
 from .guidance.composite import plain_background
 from .metrics import background_fraction
@@ -308,8 +309,8 @@ def prompt_only(obj: str = "penguin", model: str | os.PathLike | None = None,
         first = str(exc).splitlines()[0]
         return PromptOnlyResult(prompts, [], f"skipped: no Stable Diffusion weights found "
                                              f"({first})")
-    from diffusers import StableDiffusionPipeline
-
+    StableDiffusionPipeline = require("diffusers", extra="sds",
+                                      purpose="the prompt-only baseline").StableDiffusionPipeline
     pipe = StableDiffusionPipeline.from_pretrained(folder, safety_checker=None,
                                                    requires_safety_checker=False)
     pipe = pipe.to(device)

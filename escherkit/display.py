@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from ._optional import require
+
 
 def show_table(rows, columns) -> None:
     """Display ``rows`` (lists) under ``columns``: a pandas DataFrame when pandas is
     installed, else a Markdown table (both render in Jupyter and in HTML reports)."""
+    require("IPython", extra="notebooks", purpose="show_table")
     from IPython.display import Markdown, display
 
     try:

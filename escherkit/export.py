@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._optional import require
 from .atomic import atomic_open, atomic_path
 from .checks import signed_areas, tile_copies
 from .groups import GroupSpec, get_group
@@ -311,7 +312,7 @@ def tile_solid(mesh: TileMesh, V, thickness_mm: float = 3.0, size_mm: float = 50
         Triangles with outward normals; ``field_data["scale"]`` and
         ``field_data["origin"]`` give the mm frame (:func:`mm_frame`).
     """
-    import pyvista as pv
+    pv = require("pyvista", extra="print", purpose="STL export")
     from shapely.geometry import MultiPolygon, Polygon
 
     V = vertices_array(mesh, V)

@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from shapely.geometry import Polygon
 
+from ._optional import MissingExtraError, require
 from .checks import check_tile, signed_areas
 
 __all__ = [
@@ -226,6 +227,10 @@ def load_clip(name: str = DEFAULT_CLIP):
     """
     if name in _CLIP_CACHE:
         return _CLIP_CACHE[name]
+    try:
+        require("transformers", extra="sds", purpose="the CLIP score")
+    except MissingExtraError as exc:
+        raise ClipUnavailableError(f"skipped: {exc}") from None
     from transformers import CLIPModel, CLIPTokenizer
 
     try:

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from .._optional import require
 from .base import Guidance, GuidanceOutput, check_images
 
 __all__ = [
@@ -110,6 +111,7 @@ def resolve_model_folder(model: str | os.PathLike, local_files_only: bool = True
         raise WeightsNotFoundError(_missing_message(name, f"no folder {path}"))
     if not local_files_only:
         return name
+    require("huggingface_hub", extra="sds", purpose="finding Stable Diffusion weights")
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import HFValidationError
 
@@ -165,6 +167,7 @@ def load_textual_inversion(
         Unknown layout, an embedding width that differs from the text encoder's
         (expected vs got), or a token the tokenizer already has.
     """
+    require("tokenizers", extra="sds", purpose="textual inversion")
     from tokenizers import AddedToken
 
     path = Path(path)
@@ -312,6 +315,8 @@ class SDSGuidance(Guidance):
 
     # ------------------------------------------------------------------ loading
     def _load(self, folder: str, local_files_only: bool) -> None:
+        require("diffusers", extra="sds", purpose="SDS guidance")
+        require("transformers", extra="sds", purpose="SDS guidance")
         from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
         from transformers import CLIPTextModel, CLIPTokenizer
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import torch
 
+from .._optional import require
+
 __all__ = ["build_tiny_sd", "bytes_to_unicode"]
 
 _BOS = "<|startoftext|>"
@@ -109,6 +111,8 @@ def build_tiny_sd(path, seed: int = 0, sample_size: int = 16) -> Path:
     vocabulary made here (``vocab.json`` + ``merges.txt``); a ``DDPMScheduler``
     with Stable Diffusion's ``scaled_linear`` betas.
     """
+    require("diffusers", extra="sds", purpose="build_tiny_sd")
+    require("transformers", extra="sds", purpose="build_tiny_sd")
     from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
@@ -198,6 +202,4 @@ def build_tiny_sd(path, seed: int = 0, sample_size: int = 16) -> Path:
 
 
 def _diffusers_version() -> str:
-    import diffusers
-
-    return diffusers.__version__
+    return require("diffusers", extra="sds").__version__
