@@ -3,16 +3,30 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# the torch the set-up installs (the package itself accepts torch>=2.1): the CPU build from
+# PyTorch's CPU index, or, where that index cannot be reached, the same version from the
+# default index (on Linux that is the CUDA build). An already installed torch is kept.
+TORCH       ?= 2.13.0
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 
-.PHONY: setup test lint demo reports bench clean
+.PHONY: setup test lint demo reports bench clean clean-notebooks
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
+	@echo "== set-up in $(VENV): pip, torch, then escherkit[dev] (a few minutes on a fresh machine)"
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --upgrade pip
+	@if $(PY) -c "import torch" 2>/dev/null; then \
+	  echo "== torch $$($(PY) -c 'import torch; print(torch.__version__)') is installed: kept"; \
+	else \
+	  echo "== torch $(TORCH), CPU build, from $(TORCH_INDEX)"; \
+	  $(PY) -m pip install "torch==$(TORCH)" --index-url $(TORCH_INDEX) --timeout 30 --retries 1 \
+	  || { echo "== $(TORCH_INDEX) gave no torch $(TORCH): installing torch==$(TORCH) from the default index"; \
+	       $(PY) -m pip install "torch==$(TORCH)"; }; \
+	fi
+	$(PY) -m pip install -e ".[dev]"
 	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $(STAMP)
+	@echo "== set-up done"
 
 setup: $(STAMP)
 
@@ -22,11 +36,17 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
+# the offline generation report, into reports/demo/ (ignored by git)
 demo: $(STAMP)
 	$(PY) -m escherkit.reports demo --only 04
 
+# every notebook at published sizes, into reports/ (updates its index and figures)
 reports: $(STAMP)
 	$(PY) -m escherkit.reports full
+
+# strip outputs and editor metadata from the source notebooks (after JupyterLab saved them)
+clean-notebooks: $(STAMP)
+	$(PY) -m escherkit.nbclean notebooks/[0-9][0-9]_*.ipynb
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_embedding.py
@@ -35,4 +55,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_step.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache build dist

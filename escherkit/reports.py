@@ -272,6 +272,13 @@ def static_notebook(nb):
             data = out.get("data")
             if data and WIDGET_VIEW in data:
                 data.pop(WIDGET_VIEW)
+                if "image/png" in data and data.get("text/plain") and "text/html" not in data:
+                    # the picture and the controls' final values, both (HTML shows one
+                    # representation per output)
+                    data["text/html"] = (
+                        f"<pre>{html_lib.escape(data['text/plain'].replace('[picture]', ''))}</pre>"
+                        f'<img alt="final state of the widget" '
+                        f'src="data:image/png;base64,{data["image/png"]}"/>')
                 if not data:
                     data["text/plain"] = ""
     return nb

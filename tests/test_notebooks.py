@@ -1,18 +1,50 @@
 """Every notebook runs through papermill at tiny parameters; sources stay clean."""
 
+import subprocess
+import warnings
+
 import nbformat
 import pytest
 
-from escherkit.reports import load_profile, notebook_paths, run_notebook
+from escherkit import nbclean
+from escherkit.reports import ROOT, load_profile, notebook_paths, run_notebook
 
 NOTEBOOKS = notebook_paths()
 
 
+def _committed(path):
+    """The notebook as git will commit it (the index), or None outside a git checkout or
+    for a file git does not track."""
+    rel = path.resolve().relative_to(ROOT).as_posix() if path.resolve().is_relative_to(ROOT) \
+        else None
+    if rel is None:
+        return None
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "show", f":{rel}"], capture_output=True,
+                             text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return nbformat.reads(out.stdout, 4) if out.returncode == 0 else None
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_source_is_clean(path):
+    """What is committed carries no outputs nor editor metadata.  A working copy that
+    JupyterLab autosaved (outputs, metadata) does not fail the suite: it gets a warning
+    with the fix command, since that is the user's work in progress, not the repository's."""
     nb = nbformat.read(path, 4)
-    code = [c for c in nb.cells if c.cell_type == "code"]
-    assert all(not c.outputs for c in code), "source notebooks keep no outputs"
+    committed = _committed(path)
+    fix = f"fix: make clean-notebooks  (python -m escherkit.nbclean {path.name})"
+    if committed is not None:
+        found = nbclean.problems(committed)
+        assert not found, f"{path.name} as committed is not clean: {found}; {fix}"
+        local = nbclean.problems(nb)
+        if local:
+            warnings.warn(f"{path.name} has Jupyter outputs/metadata not committed "
+                          f"({len(local)} findings); {fix}", stacklevel=1)
+    else:
+        found = nbclean.problems(nb)
+        assert not found, f"{path.name} is not clean: {found}; {fix}"
     tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1, "exactly one cell tagged 'parameters'"
     assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.lstrip().startswith("#")
