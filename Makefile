@@ -17,13 +17,17 @@ $(STAMP): pyproject.toml setup.py
 	$(PY) -m pip install --upgrade pip
 	@if $(PY) -c "import torch" 2>/dev/null; then \
 	  echo "== torch $$($(PY) -c 'import torch; print(torch.__version__)') is installed: kept"; \
-	else \
+	elif $(PY) -c "import urllib.request as u; u.urlopen('$(TORCH_INDEX)/torch/', timeout=15)" \
+	     2>/dev/null; then \
 	  echo "== torch $(TORCH), CPU build, from $(TORCH_INDEX)"; \
-	  $(PY) -m pip install "torch==$(TORCH)" --index-url $(TORCH_INDEX) --timeout 30 --retries 1 \
-	  || { echo "== $(TORCH_INDEX) gave no torch $(TORCH): installing torch==$(TORCH) from the default index"; \
+	  $(PY) -m pip install "torch==$(TORCH)" --index-url $(TORCH_INDEX) \
+	  || { echo "== no torch $(TORCH) from $(TORCH_INDEX): torch==$(TORCH) from the default index"; \
 	       $(PY) -m pip install "torch==$(TORCH)"; }; \
+	else \
+	  echo "== $(TORCH_INDEX) cannot be reached: torch==$(TORCH) from the default index"; \
+	  $(PY) -m pip install "torch==$(TORCH)"; \
 	fi
-	$(PY) -m pip install -e ".[dev]"
+	PYTHONWARNINGS="ignore:Editable installation" $(PY) -m pip install -e ".[dev]"
 	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $(STAMP)
 	@echo "== set-up done"

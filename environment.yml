@@ -1,5 +1,6 @@
 # conda users: `conda env create -f environment.yml && conda activate escherkit`
-# (top-level pins only; pip installs the package itself and the CPU build of torch)
+# (top-level pins only; pip installs the package with all extras and torch, the CPU build:
+# PyTorch's CPU index is an extra index, and its 2.13.0+cpu wins over PyPI's CUDA 2.13.0)
 name: escherkit
 channels:
   - conda-forge
@@ -10,15 +11,9 @@ dependencies:
   - scipy>=1.11
   - shapely>=2.0
   - matplotlib>=3.7
-  - pyvista>=0.43
   - pillow>=10
   - tqdm>=4.66
-  - ipywidgets>=8
-  - jupyterlab>=4
-  - papermill>=2.5
   - pip:
+      - --extra-index-url https://download.pytorch.org/whl/cpu
       - torch==2.13.0
-      - kornia>=0.7
-      - diffusers>=0.30
-      - transformers>=4.40
       - -e .[dev]
