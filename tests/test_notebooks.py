@@ -72,3 +72,8 @@ def test_notebook_executes_at_tiny_parameters(path, tmp_path):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors
+    # no set-up noise in the report (it shows as red blocks in the HTML)
+    noise = [o.text for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+             if o.get("output_type") == "stream" and o.get("name") == "stderr"
+             and any(k in o.text for k in ("X server", "without encryption", "WARN|"))]
+    assert not noise, noise

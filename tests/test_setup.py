@@ -172,8 +172,10 @@ def test_every_profile_but_the_published_one_writes_only_ignored_paths(tmp_path,
                 paths += [ROOT / default / "x.png", ROOT / "notebooks" / default / "x.png"]
     rel = [str(p.relative_to(ROOT)) for p in paths]
     out = _git("check-ignore", "--no-index", "-v", "-n", *rel)
-    unignored = [line.split("\t")[-1] for line in out.stdout.splitlines()
-                 if line.startswith("::")]
+    # each line is "source:line:pattern<TAB>path"; "::" = no pattern, "!..." = re-included
+    rows = [line.split("\t") for line in out.stdout.splitlines()]
+    unignored = [path for source, path in rows
+                 if not source.split(":", 2)[-1] or source.split(":", 2)[-1].startswith("!")]
     assert len(out.stdout.splitlines()) == len(rel) and not unignored, unignored
     tracked = _git("ls-files", "reports").stdout.split()
     assert "reports/README.md" in tracked and not any(t.startswith("reports/demo") for t in tracked)
