@@ -102,12 +102,34 @@ def _kernel_options() -> dict:
     return {"config": Config({"KernelManager": {"transport": "ipc"}})}
 
 
+class _EchoLines:
+    """A file-like sink for the kernel's printed output: each complete line is shown on
+    stderr above the progress bars (so a long cell is not a silent wait)."""
+
+    def __init__(self, prefix: str = "  | ", width: int = 150):
+        self.prefix, self.width, self.pending = prefix, width, ""
+
+    def write(self, text: str) -> None:
+        from tqdm.auto import tqdm
+
+        self.pending += text
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            if line.strip():
+                line = line if len(line) <= self.width else line[:self.width - 3] + "..."
+                tqdm.write(self.prefix + line, file=sys.stderr)
+
+    def flush(self) -> None:
+        pass
+
+
 def run_notebook(source: Path, parameters: dict, out_dir: Path, html: bool = True,
                  kernel: str = "python3", cwd: Path | None = None,
                  progress: bool = False) -> Path:
     """Execute ``source`` with ``parameters`` into ``out_dir/<name>.ipynb`` (+ .html).
 
-    ``progress`` shows papermill's per-cell progress bar.  The executed notebook gets the
+    ``progress`` shows papermill's per-cell progress bar and the lines the notebook
+    prints as they come.  The executed notebook gets the
     final state of its widgets as text/PNG fallbacks (:func:`add_widget_fallbacks`); the
     HTML is exported from a copy without widget views (:func:`static_notebook`), so it
     shows that final state without internet.  Both files get the usual permissions (0666
@@ -124,7 +146,8 @@ def run_notebook(source: Path, parameters: dict, out_dir: Path, html: bool = Tru
         cwd = ROOT if in_checkout() else out_dir
     with atomic_path(target) as tmp:
         pm.execute_notebook(str(source), str(tmp), parameters=parameters, kernel_name=kernel,
-                            cwd=str(cwd), progress_bar=progress, **_kernel_options())
+                            cwd=str(cwd), progress_bar=progress,
+                            stdout_file=_EchoLines() if progress else None, **_kernel_options())
         nb = nbformat.read(tmp, 4)
         add_widget_fallbacks(nb)
         nbformat.write(nb, str(tmp))

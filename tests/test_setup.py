@@ -320,3 +320,11 @@ def test_wheel_ships_notebooks_and_the_runner_works_from_it(tmp_path):
     assert where.stdout.split() == [
         "False", str(tmp_path / "site" / "escherkit" / "notebooks"),
         str(work / "reports" / "demo"), str(len(reports.notebook_paths())), "True", "True"]
+
+
+def test_printed_lines_of_a_running_notebook_are_echoed_whole(capsys):
+    echo = reports._EchoLines(prefix="> ", width=12)
+    echo.write("632: valid\n44")
+    echo.write("2: valid tile, long line\n\n")
+    echo.flush()
+    assert capsys.readouterr().err.splitlines() == ["> 632: valid", "> 442: vali..."]
