@@ -531,7 +531,9 @@ def _run_ray(todo, runs, names, root, state, record, address, workers, resources
 
 
 def _write_results(root: Path, state: _State):
-    import pandas as pd
+    from ._optional import require
+
+    pd = require("pandas", extra="cluster", purpose="the results table of a sweep")
 
     rows = []
     for r, m in zip(state.runs, state.metrics):
