@@ -61,15 +61,37 @@ def build_parser() -> argparse.ArgumentParser:
                         "keeps the group; the paper keeps it fixed)")
     _common(g, steps=6000, size=512, batch=8, mesh=40)
 
-    e = sub.add_parser("escherize", help="target picture or silhouette -> tiling (offline, "
-                       "runs on a CPU in minutes)")
+    e = sub.add_parser("escherize", help="target outline or picture -> tiling (offline, "
+                       "seconds to a minute on a CPU)")
     e.add_argument("--target", required=True,
-                   help="a PNG (RGBA: alpha is the mask; else non-white is the shape) or a "
-                        "shipped target name: bird, fish, lizard")
+                   help="a PNG (RGBA: alpha is the mask; else non-white is the shape; the "
+                        "outer contour of its largest component), an SVG (its first closed "
+                        "path), a polygon text file (x y per line) or a shipped target name: "
+                        "bird, fish, lizard")
+    e.add_argument("--groups", help="comma-separated groups to try (overrides --group); "
+                   "the best by procrustes distance is kept")
+    e.add_argument("--method", choices=["fit", "render"], default="fit",
+                   help="fit: the outline fitted directly (global start + refinement, no "
+                        "rendering), then a short texture fit; render: the paper's raster "
+                        "loop on the picture (default: %(default)s)")
+    e.add_argument("--texture-steps", type=int, default=40,
+                   help="fit: steps of the image guidance for the texture of a picture "
+                        "target, the shape held (0: a flat texture) (default: %(default)s)")
     e.add_argument("--fixed-lattice", action="store_true",
                    help="keep the group's canonical lattice (by default its area-preserving "
                         "shear/stretch is optimised with the tile)")
     _common(e, steps=400, size=128, batch=1, mesh=24)
+    e.set_defaults(group="auto", steps=None, mesh_resolution=None,
+                   weight_range=[0.005, 0.995], texture_size=128)
+    for action in e._actions:
+        if action.dest == "group":
+            action.help = ("wallpaper group, orbifold (2222) or IUC (p2) name, or 'auto': "
+                           "every group whose tile can change shape (default: auto)")
+        elif action.dest == "steps":
+            action.help = "optimisation steps (default: fit 150 per group, render 400)"
+        elif action.dest == "mesh_resolution":
+            action.help = ("vertices per side of the tile mesh (default: fit about 64 "
+                           "boundary vertices, render 24)")
 
     r = sub.add_parser("render-tiling", help="draw the tiling of a finished run again")
     r.add_argument("run_dir", help="a run folder written by generate or escherize")
@@ -122,6 +144,14 @@ def main(argv=None) -> int:
                   f"{len(args.prompt)}", file=sys.stderr)
             return 2
     else:
+        if args.method == "fit":
+            return _escherize(args)
+        if args.group == "auto" or args.groups:
+            print("error: --method render fits one group; give --group NAME",
+                  file=sys.stderr)
+            return 2
+        args.steps = 400 if args.steps is None else args.steps
+        args.mesh_resolution = 24 if args.mesh_resolution is None else args.mesh_resolution
         spec = {"kind": "image", "target": args.target}
     try:
         config = _config_from(args, spec)
@@ -132,6 +162,57 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 130
     print(f"{result.report}\nresults in {result.run_dir}")
+    return 0
+
+
+def _escherize(args) -> int:
+    import time
+    import warnings
+
+    from .escherize import FitConfig, escherize_groups, save_fit, shape_groups
+    from .groups import get_group
+    from .outline import load_outline
+
+    t0 = time.perf_counter()
+    try:
+        if args.groups:
+            groups = [get_group(g.strip()).name for g in args.groups.split(",") if g.strip()]
+        elif args.group == "auto":
+            groups = shape_groups()
+        else:
+            groups = [get_group(args.group).name]
+        out = Path(args.out)
+        if (out / "result.json").exists() and not args.resume:
+            raise FileExistsError(f"{out} holds a run already; choose another --out")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            target = load_outline(args.target)
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+        kw = {"steps": args.steps} if args.steps is not None else {}
+        config = FitConfig(mesh_resolution=args.mesh_resolution, seed=args.seed,
+                           weight_range=tuple(args.weight_range),
+                           lattice=not args.fixed_lattice, **kw)
+
+        def progress(row):
+            print(f"  {row['group']:12s} procrustes distance {row['distance']:.4f}  "
+                  f"{'valid' if row['valid'] else 'INVALID'}  {row['seconds']:.1f} s",
+                  flush=True)
+
+        print(f"escherize {args.target}: {len(target)}-point outline, groups "
+              f"{', '.join(groups)}")
+        best, table = escherize_groups(target, groups, config, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        result = save_fit(best, out, args.target, table, texture_steps=args.texture_steps,
+                          render_size=args.resolution, texture_size=args.texture_size,
+                          extra={"seconds": time.perf_counter() - t0})
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(f"best: {best.group}, procrustes distance {best.distance:.4f}\n{result.report}\n"
+          f"results in {result.run_dir} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 

@@ -27,9 +27,11 @@ checked with :func:`escherkit.check_tile`.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sla
@@ -44,7 +46,7 @@ from .mesh import make_mesh
 from .outline import as_outline, procrustes_distance, procrustes_loss, resample_closed
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
-           "global_starts", "shape_groups"]
+           "fit_optimizer", "global_starts", "save_fit", "shape_groups"]
 
 
 def shape_groups() -> list[str]:
@@ -346,6 +348,19 @@ def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float) -> Star
 
 
 # -------------------------------------------------------------------------- refinement
+@contextlib.contextmanager
+def single_thread():
+    """Run torch on one thread inside: the tensors here are small (thousands of entries)
+    and intra-op threads only add synchronisation, which costs milliseconds per op (10x
+    the work) on a busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _weights(theta, lo, hi, symmetric, reverse):
     w = lo + (hi - lo) * torch.sigmoid(theta)
     if symmetric:
@@ -355,14 +370,8 @@ def _weights(theta, lo, hi, symmetric, reverse):
 
 def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
     """The best tile of ``group`` for the target outline (m,2) (see the module docs)."""
-    # the tensors here are small (thousands of entries): torch's intra-op threads only
-    # add synchronisation, which costs milliseconds per op on a busy machine
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with single_thread():
         return _fit_group(target, group, config)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
@@ -475,3 +484,77 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))
     return best, table
+
+
+# ------------------------------------------------------------------------- run folders
+def _is_picture(target) -> bool:
+    from .guidance.image_target import target_names
+
+    if not isinstance(target, (str, Path)):
+        return False
+    return str(target) in target_names() or Path(target).suffix.lower() == ".png"
+
+
+def fit_optimizer(fit: FitResult, target=None, texture_steps: int = 0, render_size: int = 128,
+                  texture_size: int = 128, grey: float = 0.35, seed: int = 0):
+    """A :class:`~escherkit.TileOptimizer` holding the fitted tile (theta, lattice, phi).
+
+    For a picture target (a PNG or a shipped name) the texture is then fitted for
+    ``texture_steps`` steps by the image guidance with the shape held (only the texture
+    moves); otherwise, or with 0 steps, the texture is a flat ``grey``.
+    """
+    from .optimize import OptimizeConfig, TileOptimizer
+
+    picture = _is_picture(target) and texture_steps > 0
+    spec = {"kind": "image", "target": str(target)} if picture else \
+        {"kind": "outline", "target": None if target is None or not isinstance(
+            target, (str, Path)) else str(target)}
+    cfg = OptimizeConfig(
+        group=fit.group, guidance=spec, mesh_resolution=fit.mesh.resolution,
+        render_size=render_size, batch_size=1, steps=texture_steps if picture else 0,
+        texture_size=texture_size, random_background=False, texture_drop=0.0,
+        augment=False, optimize_geometry=False, lattice=fit.config.lattice,
+        weight_range=list(fit.config.weight_range), seed=seed, lr_texture=0.05)
+    opt = TileOptimizer(cfg, guidance=None if picture else [_FlatGuidance()])
+    with torch.no_grad():
+        opt.embedding.theta.copy_(torch.from_numpy(fit.theta))
+        if len(opt.lattice_params):
+            opt.lattice_params.copy_(torch.from_numpy(fit.lattice_params))
+        opt.phi.fill_(fit.phi)
+        opt.texture_logits.fill_(math.log(grey - 0.05) - math.log(0.95 - grey))
+    if picture:
+        for _ in range(texture_steps):
+            opt.step()
+    return opt
+
+
+class _FlatGuidance:
+    """Guidance of a run whose texture is flat (an outline target has no picture)."""
+
+    def __call__(self, images, alpha=None):
+        raise RuntimeError("an outline target has no picture to fit a texture to")
+
+
+def save_fit(fit: FitResult, out_dir, target=None, table=None, texture_steps: int = 40,
+             render_size: int = 128, texture_size: int = 128, tiling_size: int = 1024,
+             extra: dict | None = None):
+    """Write ``fit`` as a normal run folder (see :func:`escherkit.optimize`; loadable with
+    :func:`escherkit.load_run`), with the fit's numbers and the table of every group
+    tried in result.json."""
+    import json
+
+    from .atomic import atomic_write_text
+    from .optimize import save_result
+
+    with single_thread():
+        opt = fit_optimizer(fit, target, texture_steps, render_size, texture_size)
+        result = save_result(opt, out_dir, tiling_size=tiling_size)
+    path = Path(out_dir) / "result.json"
+    summary = json.loads(path.read_text())
+    summary.update({"procrustes_distance": fit.distance, "group": fit.group,
+                    "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
+                    "target": None if not isinstance(target, (str, Path)) else str(target),
+                    "groups_tried": table or []})
+    summary.update(extra or {})
+    atomic_write_text(path, json.dumps(summary, indent=2))
+    return result
