@@ -1,0 +1,54 @@
+"""Rebuild the held-out outlines of ``benchmarks/heldout`` (see its README for licences).
+
+    python benchmarks/make_heldout.py    # needs fontawesomefree and scikit-image
+
+Each outline is the outer contour of a silhouette nobody on the project drew, simplified
+(Douglas-Peucker) to at most 60 points and written as ``x y`` lines.  These outlines are
+for measuring only: nothing in escherkit is tuned on them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from escherkit.atomic import atomic_write_text
+from escherkit.outline import _mask_outline, load_outline, simplify_outline
+
+HERE = Path(__file__).resolve().parent / "heldout"
+#: Font Awesome Free 6.6.0 solid icons (CC BY 4.0), one closed outline each.
+ICONS = ("crow", "cow", "fish", "frog", "hippo", "horse", "kiwi-bird", "locust", "otter",
+         "spider", "worm")
+POINTS = 60
+
+
+def icon_dir() -> Path:
+    import fontawesomefree
+
+    return Path(fontawesomefree.__file__).parent / "static" / "fontawesomefree" / "svgs" / \
+        "solid"
+
+
+def write(name: str, P: np.ndarray, source: str) -> None:
+    P = simplify_outline(P, POINTS)
+    P = (P - P.mean(0)) / np.ptp(P, axis=0).max()  # centred, unit size
+    lines = [f"# {name}: {source}; {len(P)} points, counter-clockwise"]
+    lines += [f"{x:.6f} {y:.6f}" for x, y in P]
+    atomic_write_text(HERE / f"{name}.txt", "\n".join(lines) + "\n")
+
+
+def main() -> None:
+    from skimage import data
+
+    HERE.mkdir(exist_ok=True)
+    for name in ICONS:
+        write(f"fa-{name}", load_outline(icon_dir() / f"{name}.svg"),
+              f"Font Awesome Free 6.6.0 solid/{name}.svg, CC BY 4.0")
+    write("skimage-horse", _mask_outline(~data.horse(), "skimage horse"),
+          "scikit-image data.horse() (openclipart, CC0)")
+    print(f"wrote {len(ICONS) + 1} outlines to {HERE}")
+
+
+if __name__ == "__main__":
+    main()
