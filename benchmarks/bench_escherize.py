@@ -49,6 +49,7 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--quick", action="store_true", help="2 targets, 2 groups, few steps")
     ap.add_argument("--no-baseline", action="store_true", help="skip the reference fit")
     ap.add_argument("--json", help="also write the rows to this JSON file")
+    ap.add_argument("--save", help="save each winner as a run folder under this folder")
     args = ap.parse_args(argv)
     targets = heldout_targets(args.targets)
     groups = shape_groups() if args.groups == "auto" else args.groups.split(",")
@@ -74,6 +75,10 @@ def main(argv=None) -> list[dict]:
                "cpu_s": cpu, "ref_distance": None if ref is None else ref.distance,
                "groups": table}
         rows.append(row)
+        if args.save:
+            from escherkit.escherize import save_fit
+
+            save_fit(best, Path(args.save) / name, None, table, texture_steps=0)
         refs = "" if ref is None else f"{ref.distance:9.4f} {ref.distance / best.distance:8.1f}"
         print(f"{name:16s} {len(P):4d} {best.group:>10s} {best.distance:9.4f} "
               f"{str(best.valid):>6s} {wall:7.1f} {cpu:6.1f} {refs}", flush=True)

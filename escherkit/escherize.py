@@ -69,6 +69,7 @@ class FitConfig:
     offsets: int = 32
     rotations: int = 12
     refine_corners: int = 6
+    match_vertices: int = 0
     starts: int = 3
     fit_steps: int = 60
     steps: int = 150
@@ -88,7 +89,8 @@ class FitConfig:
                                                  or self.mesh_resolution < 3):
             raise ValueError(f"mesh_resolution must be None (from boundary_vertices) or an "
                              f"int >= 3, got {self.mesh_resolution!r}")
-        for name in ("fit_steps", "steps", "explore_steps", "refine_corners"):
+        for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
+                     "match_vertices"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {v!r}")
@@ -247,7 +249,7 @@ def _linear_part(kind: str, q: np.ndarray, R: np.ndarray | None) -> np.ndarray:
 
 def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R):
     """Best tileable boundary for target points w (b,2) matched to the loop vertices:
-    returns (relative residual, x (b,2), linear part of Q)."""
+    returns (relative residual, x (b,2), linear part of Q, q)."""
     G = _design(kind, w, R)
     PG = space.project_out(G)
     Px0 = space.project_out(space.x0)
@@ -258,10 +260,10 @@ def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R):
     det = float(np.linalg.det(L))
     spread = float(np.sum((Gq.reshape(-1, 2) - Gq.reshape(-1, 2).mean(0)) ** 2))
     if det <= 1e-12 or spread <= 1e-18:
-        return np.inf, None, None
+        return np.inf, None, None, None
     z = space.N.T @ (Gq - space.x0)
     x = (space.x0 + space.N @ z).reshape(-1, 2)
-    return float(r @ r) / spread, x, L
+    return float(r @ r) / spread, x, L, q
 
 
 def _lattice_params_from(kind: str, L: np.ndarray) -> np.ndarray:
@@ -290,7 +292,8 @@ class Start:
 
 
 def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: int = 32,
-                  rotations: int = 12, refine: int = 6, keep: int = 3) -> list[Start]:
+                  rotations: int = 12, refine: int = 6, keep: int = 3,
+                  match: int = 0) -> list[Start]:
     """Corner placements along the target, each solved in closed form; the ``keep`` best
     (refined by coordinate descent on the corners), best first."""
     Wd = resample_closed(target, 1024)
@@ -304,7 +307,7 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
         for off in np.arange(offsets) / offsets:
             tau = base_tau + off
             w = _target_at(Wd, _params_from_corners(space, tau))
-            score, x, L = _solve_start(space, kind, w, R)
+            score, x, L, _ = _solve_start(space, kind, w, R)
             if x is not None:
                 cands.append(Start(score, x, L, tau, float(ang)))
     cands.sort(key=lambda s: s.score)
@@ -318,12 +321,13 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
             break
     out = []
     for s in chosen:
-        out.append(_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets))
+        out.append(_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match))
     out.sort(key=lambda s: s.score)
     return out[:keep]
 
 
-def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float) -> Start:
+def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float,
+                    match: int = 0) -> Start:
     ang = s.rotation
     R = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
     best = s
@@ -338,12 +342,40 @@ def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float) -> Star
                 if np.any(np.diff(ext) <= 1e-3):
                     continue
                 w = _target_at(Wd, _params_from_corners(space, tau))
-                score, x, L = _solve_start(space, kind, w, R)
+                score, x, L, _ = _solve_start(space, kind, w, R)
                 if score < best.score:
                     best = Start(score, x, L, tau, ang)
                     improved = True
         if not improved:
             step *= 0.5
+    return _match_vertices(space, kind, Wd, best, R, match)
+
+
+def _match_vertices(space, kind, Wd, s: Start, R, iters: int) -> Start:
+    """Free the vertices between the corners: each moves to the target point nearest to
+    its solved position (within its neighbours' span, order kept), then solve again
+    (a few rounds of an order-preserving ICP; kept while the residual drops)."""
+    M, b = len(Wd), len(space.loop)
+    t = _params_from_corners(space, s.tau)
+    best, best_t = s, t
+    for _ in range(iters):
+        w = _target_at(Wd, best_t)
+        score, x, L, q = _solve_start(space, kind, w, R)
+        if x is None:
+            break
+        Cd = (_design(kind, Wd, R) @ q).reshape(-1, 2)  # the target in the canonical frame
+        span = max(2, int(1.5 * M / b))
+        j0 = np.round(best_t * M).astype(np.int64)
+        cand = j0[:, None] + np.arange(-span, span + 1)[None, :]
+        d2 = ((Cd[cand % M] - best.x[:, None, :]) ** 2).sum(-1)
+        t_new = cand[np.arange(b), np.argmin(d2, axis=1)] / M
+        t_new[space.corner_pos] = best_t[space.corner_pos]  # corners stay
+        t_new = np.maximum.accumulate(t_new)                # keep the order
+        t_new = np.minimum(t_new, best_t[0] + 1.0 - 1e-6)
+        score, x, L, _ = _solve_start(space, kind, _target_at(Wd, t_new), R)
+        if x is None or score >= best.score:
+            break
+        best, best_t = Start(score, x, L, best.tau, best.rotation), t_new
     return best
 
 
@@ -390,7 +422,7 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
     kind = lattice_kind(g) if cfg.lattice else "none"
     space = boundary_space(mesh, g)
     starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
-                           cfg.refine_corners, cfg.starts)
+                           cfg.refine_corners, cfg.starts, cfg.match_vertices)
     lo, hi = cfg.weight_range
     symmetric = emb.laplacian == "symmetric"
     reverse = torch.from_numpy(system.reverse)

@@ -43,7 +43,8 @@ from .checks import check_tile, signed_areas
 __all__ = [
     "DEFAULT_CLIP", "ClipUnavailableError", "background_fraction", "clip_available",
     "clip_score", "distortion", "isoperimetric_quotient", "load_clip", "local_std",
-    "outline_distance", "target_background_fraction", "tile_metrics", "tile_render",
+    "outline_distance", "procrustes_distance", "target_background_fraction", "tile_metrics",
+    "tile_render",
     "triangle_angles", "validity",
 ]
 
@@ -441,3 +442,15 @@ def metrics_table(rows: dict, columns=None) -> str:
     lines = ["  ".join(x.rjust(w) if i else x.ljust(w) for i, (x, w) in
                        enumerate(zip(row, widths))) for row in [[""] + heads] + body]
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------ outline fit
+def procrustes_distance(tile_outline, target_outline, n: int = 120) -> float:
+    """Outline distance of issue 8: both closed outlines resampled by arc length to ``n``
+    points (counter-clockwise), the minimum over the ``n`` cyclic shifts and over
+    similarities ``T`` (no reflection, closed form) of
+    ``sum |T(u_i) - w_i|^2 / sum |w_i - mean(w)|^2``; 0 = the same shape.
+    See :mod:`escherkit.outline`."""
+    from .outline import procrustes_distance as _pd
+
+    return _pd(tile_outline, target_outline, n)

@@ -235,7 +235,10 @@ def _svg_outline(path: Path, samples_per_segment: int = 16) -> np.ndarray:
             segs = list(SvgPath(sub))
             pts = []
             for seg in segs:
-                if isinstance(seg, (Move, Close)) or seg.start is None:
+                if isinstance(seg, Move) or seg.start is None or seg.end is None:
+                    continue
+                if isinstance(seg, Close) and np.allclose(np.asarray(seg.start, float),
+                                                          np.asarray(seg.end, float)):
                     continue
                 t = np.linspace(0.0, 1.0, samples_per_segment, endpoint=False)
                 pts.append(np.asarray(seg.npoint(t), dtype=np.float64))
