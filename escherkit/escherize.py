@@ -76,6 +76,7 @@ class FitConfig:
     explore_steps: int = 40
     lr: float = 0.15
     lr_lattice: float = 0.02
+    lr_end: float = 1.0
     weight_range: tuple = (0.005, 0.995)
     lattice: bool = True
     seed: int = 0
@@ -247,9 +248,29 @@ def _linear_part(kind: str, q: np.ndarray, R: np.ndarray | None) -> np.ndarray:
     return np.array([[q[0], -q[1]], [q[1], q[0]]])
 
 
-def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R):
+def _lattice_np(kind: str, p: np.ndarray) -> np.ndarray:
+    if kind == "similarity":
+        return np.array([[math.exp(p[0]), p[1]], [0.0, math.exp(-p[0])]])
+    if kind == "stretch":
+        return np.diag([math.exp(p[0]), math.exp(-p[0])])
+    return np.eye(2)
+
+
+def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> float:
+    """Procrustes distance of the start x (b,2), deformed by its lattice map, to the
+    target ``tw`` (n,2) (resampled, centred)."""
+    from .outline import _shift_scores
+
+    A = _lattice_np(kind, _lattice_params_from(kind, L))
+    u = resample_closed(x @ A.T, len(tw))
+    return float(_shift_scores(u - u.mean(0), tw).min())
+
+
+def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None):
     """Best tileable boundary for target points w (b,2) matched to the loop vertices:
-    returns (relative residual, x (b,2), linear part of Q, q)."""
+    returns (score, x (b,2), linear part of Q, q).  The score is the procrustes distance
+    of the deformed start to the target ``tw`` when given (scale-free: a start blown up
+    along a free direction of the boundary scores badly), else the relative residual."""
     G = _design(kind, w, R)
     PG = space.project_out(G)
     Px0 = space.project_out(space.x0)
@@ -263,6 +284,8 @@ def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R):
         return np.inf, None, None, None
     z = space.N.T @ (Gq - space.x0)
     x = (space.x0 + space.N @ z).reshape(-1, 2)
+    if tw is not None:
+        return _start_distance(kind, x, L, tw), x, L, q
     return float(r @ r) / spread, x, L, q
 
 
@@ -297,6 +320,8 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
     """Corner placements along the target, each solved in closed form; the ``keep`` best
     (refined by coordinate descent on the corners), best first."""
     Wd = resample_closed(target, 1024)
+    tw = resample_closed(target, 120)
+    tw = tw - tw.mean(0)
     cp = space.corner_pos
     base_tau = space.rest_param[cp]
     angles = np.linspace(0, 2 * np.pi, rotations, endpoint=False) if kind == "stretch" \
@@ -307,7 +332,7 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
         for off in np.arange(offsets) / offsets:
             tau = base_tau + off
             w = _target_at(Wd, _params_from_corners(space, tau))
-            score, x, L, _ = _solve_start(space, kind, w, R)
+            score, x, L, _ = _solve_start(space, kind, w, R, tw)
             if x is not None:
                 cands.append(Start(score, x, L, tau, float(ang)))
     cands.sort(key=lambda s: s.score)
@@ -321,37 +346,45 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
             break
     out = []
     for s in chosen:
-        out.append(_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match))
+        out.append(_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match,
+                                   math.pi / len(angles) if kind == "stretch" else 0.0, tw))
     out.sort(key=lambda s: s.score)
     return out[:keep]
 
 
 def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float,
-                    match: int = 0) -> Start:
-    ang = s.rotation
-    R = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
+                    match: int = 0, angle_step: float = 0.0, tw=None) -> Start:
+    """Coordinate descent on the corner parameters (and, for the stretch lattices, the
+    rotation before the stretch), halving the steps when nothing improves."""
+    def rot(a):
+        return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
     best = s
     c = len(best.tau)
     for _ in range(rounds):
         improved = False
-        for k in range(c):
-            for d in (-step, step, -2 * step, 2 * step):
-                tau = best.tau.copy()
-                tau[k] += d
+        for k in range(c + (1 if angle_step > 0 else 0)):
+            for d in (-1.0, 1.0, -2.0, 2.0):
+                tau, ang = best.tau.copy(), best.rotation
+                if k < c:
+                    tau[k] += d * step
+                else:
+                    ang += d * angle_step
                 ext = np.concatenate([tau, [tau[0] + 1.0]])
                 if np.any(np.diff(ext) <= 1e-3):
                     continue
                 w = _target_at(Wd, _params_from_corners(space, tau))
-                score, x, L, _ = _solve_start(space, kind, w, R)
+                score, x, L, _ = _solve_start(space, kind, w, rot(ang), tw)
                 if score < best.score:
                     best = Start(score, x, L, tau, ang)
                     improved = True
         if not improved:
             step *= 0.5
-    return _match_vertices(space, kind, Wd, best, R, match)
+            angle_step *= 0.5
+    return _match_vertices(space, kind, Wd, best, rot(best.rotation), match, tw)
 
 
-def _match_vertices(space, kind, Wd, s: Start, R, iters: int) -> Start:
+def _match_vertices(space, kind, Wd, s: Start, R, iters: int, tw=None) -> Start:
     """Free the vertices between the corners: each moves to the target point nearest to
     its solved position (within its neighbours' span, order kept), then solve again
     (a few rounds of an order-preserving ICP; kept while the residual drops)."""
@@ -372,7 +405,7 @@ def _match_vertices(space, kind, Wd, s: Start, R, iters: int) -> Start:
         t_new[space.corner_pos] = best_t[space.corner_pos]  # corners stay
         t_new = np.maximum.accumulate(t_new)                # keep the order
         t_new = np.minimum(t_new, best_t[0] + 1.0 - 1e-6)
-        score, x, L, _ = _solve_start(space, kind, _target_at(Wd, t_new), R)
+        score, x, L, _ = _solve_start(space, kind, _target_at(Wd, t_new), R, tw)
         if x is None or score >= best.score:
             break
         best, best_t = Start(score, x, L, best.tau, best.rotation), t_new
@@ -441,7 +474,9 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
         xs = torch.from_numpy(s.x)
         scale2 = float(((xs - xs.mean(0)) ** 2).sum(1).mean())
         opt = torch.optim.Adam([theta], lr=cfg.lr)
-        for _ in range(cfg.fit_steps):  # follow the start's boundary, vertex by vertex
+        for k in range(cfg.fit_steps):  # follow the start's boundary, vertex by vertex
+            opt.param_groups[0]["lr"] = cfg.lr * (1.0 - (1.0 - cfg.lr_end) * k / max(
+                cfg.fit_steps, 1))
             opt.zero_grad()
             loss = ((solve(theta)[loop] - xs) ** 2).sum(1).mean() / scale2
             loss.backward()
@@ -450,11 +485,17 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
         if n_lat and cfg.lattice:
             params.append({"params": [lat], "lr": cfg.lr_lattice})
         runs.append({"start": s, "theta": theta, "lat": lat, "opt": torch.optim.Adam(params),
+                     "rates": [p["lr"] for p in params],
                      "shift": None, "loss": np.inf, "steps": 0})
 
     def refine(run, steps):
         loss = torch.tensor(run["loss"])
         for _ in range(steps):
+            # Adam's steps do not shrink with the gradient: the rates may decay linearly
+            # to ``lr_end`` of their start over the run
+            decay = 1.0 - (1.0 - cfg.lr_end) * run["steps"] / max(cfg.steps, 1)
+            for group_, base in zip(run["opt"].param_groups, run["rates"]):
+                group_["lr"] = base * decay
             run["opt"].zero_grad()
             P = solve(run["theta"])[loop] @ lattice_matrix(g, run["lat"]).T
             recompute = run["steps"] % 5 == 0 or run["shift"] is None

@@ -1,0 +1,133 @@
+"""Escherization by outline fitting: the tileable subspace, the closed-form global start,
+the refined fit, the group search and the escherize command."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import escherkit as ek
+from escherkit.cli import main
+from escherkit.escherize import (
+    FitConfig,
+    boundary_space,
+    escherize_groups,
+    fit_group,
+    global_starts,
+    shape_groups,
+)
+from escherkit.outline import load_outline, procrustes_distance, simplify_outline
+
+TINY = dict(mesh_resolution=6, offsets=8, rotations=4, refine_corners=2, starts=1,
+            fit_steps=10, steps=10, explore_steps=5)
+
+
+def _rot(a):
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+def test_shape_groups_are_the_fifteen_that_move():
+    names = shape_groups()
+    assert len(names) == 15 and "2222" in names and "333/hexagon" in names
+    assert not set(names) & {"*2222", "*333", "*442", "*632"}
+
+
+@pytest.mark.parametrize("group", ["2222", "xx", "632", "22*", "o/hexagon"])
+def test_every_embedded_boundary_lies_in_the_tileable_space(group):
+    mesh = ek.make_mesh(group, 7)
+    space = boundary_space(mesh, group)
+    emb = ek.OrbifoldTutte(mesh, group)
+    for seed in range(3):
+        V = emb(ek.random_theta(mesh, 1.5, seed)).detach().numpy()
+        x = V[space.loop].ravel()
+        assert np.abs(space.project_out(x - space.x0)).max() < 1e-9
+    # and the space is not trivial: the boundary can move
+    assert space.N.shape[1] > 0
+
+
+def test_global_start_recovers_a_sheared_tile_and_its_lattice():
+    # the target IS a tileable outline: the canonical 2222 tile sheared and stretched by
+    # A, then turned, scaled and shifted; the closed-form start must find it exactly
+    A = ek.lattice_matrix("2222", torch.tensor([0.3, 0.4])).numpy()
+    mesh = ek.make_mesh("2222", 7)
+    space = boundary_space(mesh, "2222")
+    tile = mesh.vertices[space.loop] @ A.T
+    target = 2.5 * tile @ _rot(0.6).T + np.array([3.0, -1.0])
+    # (uniform placements miss the corners of the unequal sides; the coordinate descent
+    # on the corners finds them)
+    start = global_starts(space, "similarity", target, offsets=8, refine=40, keep=1)[0]
+    assert start.score < 1e-6  # (the target is read at 1024 points: corners cut)
+    r = fit_group(target, "2222", FitConfig(**{**TINY, "mesh_resolution": 7,
+                                              "refine_corners": 40}))
+    assert r.valid and r.distance < 1e-3
+    # (A itself is found up to the tile's symmetries); with the lattice held the fit is
+    # much worse: the shear is the lattice's, not the tile's
+    fixed = fit_group(target, "2222", FitConfig(**{**TINY, "mesh_resolution": 7,
+                                                  "lattice": False}))
+    assert fixed.valid and fixed.distance > 10 * r.distance
+
+
+def test_stretch_lattice_found_for_a_rectangle():
+    # xx may only stretch along its axes: a 3:1 rectangle, turned, is reachable exactly
+    rect = np.array([[-3.0, -1.0], [3.0, -1.0], [3.0, 1.0], [-3.0, 1.0]]) @ _rot(1.1).T
+    r = fit_group(rect, "xx", FitConfig(**{**TINY, "refine_corners": 40}))
+    assert r.valid and r.distance < 2e-3
+    s = float(r.lattice_params[0])
+    assert abs(abs(s) - 0.5 * math.log(3.0)) < 0.05
+
+
+def test_fit_is_valid_better_than_the_rest_tile_and_reports_its_distance():
+    target = simplify_outline(load_outline("fish"), 60)
+    r = fit_group(target, "442", FitConfig(**TINY))
+    assert r.valid and ek.check_tile(r.mesh, r.deformed_group, r.tile).ok
+    rest = procrustes_distance(r.mesh.vertices[r.mesh.boundary_loop], target)
+    assert r.distance < 0.5 * rest
+    assert r.distance == pytest.approx(
+        procrustes_distance(r.tile[r.mesh.boundary_loop], target), abs=1e-12)
+    assert r.distance <= r.start_distance + 1e-9 or r.distance < 0.05
+
+
+def test_group_search_keeps_the_best_and_rigid_groups_are_refused():
+    target = simplify_outline(load_outline("bird"), 60)
+    best, table = escherize_groups(target, ["632", "2222"], FitConfig(**TINY))
+    assert [row["group"] for row in table] == ["632", "2222"]
+    assert best.distance == min(row["distance"] for row in table)
+    with pytest.raises(ValueError, match="only mirrors"):
+        fit_group(target, "*442", FitConfig(**TINY))
+    with pytest.raises(ValueError, match="weight_range"):
+        FitConfig(weight_range=(0.5, 0.1))
+
+
+def test_escherize_command_writes_a_loadable_run(tmp_path, capsys):
+    poly = tmp_path / "shape.txt"
+    P = simplify_outline(load_outline("lizard"), 60)
+    poly.write_text("\n".join(f"{x} {y}" for x, y in P))
+    out = tmp_path / "run"
+    rc = main(["escherize", "--target", str(poly), "--groups", "2222,442", "--out", str(out),
+               "--steps", "5", "--mesh-resolution", "6", "--texture-size", "16"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "procrustes distance" in text and "valid tile" in text
+    result = json.loads((out / "result.json").read_text())
+    assert [row["group"] for row in result["groups_tried"]] == ["2222", "442"]
+    assert result["group"] in ("2222", "442") and result["valid"] is True
+    run = ek.load_run(out)
+    assert ek.check_tile(run.mesh, run.group, run.V).ok
+    d = procrustes_distance(run.V[run.mesh.boundary_loop], P)
+    assert d == pytest.approx(result["procrustes_distance"], abs=1e-9)
+    assert d == pytest.approx(min(row["distance"] for row in result["groups_tried"]))
+    # a second run into the same folder is refused, nothing is overwritten
+    assert main(["escherize", "--target", str(poly), "--group", "2222", "--out",
+                 str(out)]) == 2
+    assert "holds a run" in capsys.readouterr().err
+
+
+def test_escherize_command_bad_target_is_a_clear_error(tmp_path, capsys):
+    assert main(["escherize", "--target", str(tmp_path / "none.svg"), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["escherize", "--target", "bird", "--group", "*632", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "only mirrors" in capsys.readouterr().err
