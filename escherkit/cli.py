@@ -107,9 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _config_from(args, guidance: dict):
     from .optimize import OptimizeConfig
 
+    # the raster loop fits one group; escherize's "auto" (outline fit only) stands for the
+    # loop's usual group there
     return OptimizeConfig(
-        group=args.group, guidance=guidance, mesh_resolution=args.mesh_resolution,
-        render_size=args.resolution, batch_size=args.batch_size, steps=args.steps,
+        group=args.group if args.group != "auto" else "632", guidance=guidance,
+        mesh_resolution=24 if args.mesh_resolution is None else args.mesh_resolution,
+        render_size=args.resolution, batch_size=args.batch_size,
+        steps=400 if args.steps is None else args.steps,
         texture_size=args.texture_size, rgb=args.rgb, seed=args.seed, device=args.device,
         checkpoint_every=args.checkpoint_every,
         split=getattr(args, "split", 1),
