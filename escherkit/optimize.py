@@ -40,6 +40,11 @@ from .mesh import make_mesh
 from .render import Camera, frame_tile, random_similarity, render_tiles
 
 CHECKPOINT = "checkpoint.pt"
+#: Keys of ``OptimizeConfig.guidance`` for the outline term beside any guidance:
+#: ``"outline"`` a target outline (PNG, SVG, polygon text or shipped name), ``"outline_weight"``
+#: its weight (default 1): the procrustes distance of the tile's boundary to it
+#: (:func:`escherkit.outline.procrustes_loss`, no rendering).
+OUTLINE_KEYS = ("outline", "outline_weight")
 #: Guidance kinds with a target picture: rendered in a fixed window scaled to its mask.
 TARGET_KINDS = ("image", "composite")
 
@@ -133,7 +138,7 @@ def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = 
     """Build the guidance that ``spec`` (``OptimizeConfig.guidance``) describes."""
     from .guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
 
-    spec = dict(spec)
+    spec = {k: v for k, v in spec.items() if k not in OUTLINE_KEYS}
     kind = spec.pop("kind")
     if kind == "image":
         return ImageTargetGuidance(spec.pop("target"), **spec)
@@ -221,6 +226,12 @@ class TileOptimizer:
         self.faces = torch.as_tensor(self.mesh.faces, device=self.device)
         self.uv = torch.as_tensor(self.mesh.uv, dtype=torch.float32, device=self.device)
         self.sym_maps = symmetry_maps(self.group) if cfg.internal_symmetry else None
+        self.outline_target = None
+        if cfg.guidance.get("outline") is not None:
+            from .outline import load_outline, resample_closed
+
+            W = torch.from_numpy(resample_closed(load_outline(cfg.guidance["outline"]), 120))
+            self.outline_target = W - W.mean(0)
         self._window = self._image_window() if cfg.guidance.get("kind") in TARGET_KINDS \
             else None
         self.step_count = 0
@@ -355,6 +366,13 @@ class TileOptimizer:
             o = self.guidances[0](out.image, out.alpha)
             losses.append(o.loss)
             diag.update(o.diagnostics)
+        if self.outline_target is not None:
+            from .outline import procrustes_loss
+
+            d, _ = procrustes_loss(V.cpu()[torch.from_numpy(self.mesh.boundary_loop)],
+                                   self.outline_target)
+            losses.append(float(self.config.guidance.get("outline_weight", 1.0)) * d)
+            diag["outline"] = float(d.detach())
         loss = torch.stack([x.float() for x in losses]).sum()
         loss.backward()
         try:

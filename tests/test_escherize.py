@@ -131,3 +131,22 @@ def test_escherize_command_bad_target_is_a_clear_error(tmp_path, capsys):
     assert main(["escherize", "--target", "bird", "--group", "*632", "--out",
                  str(tmp_path / "o")]) == 2
     assert "only mirrors" in capsys.readouterr().err
+
+
+def test_outline_term_beside_the_image_guidance_pulls_the_tile_to_the_outline():
+    cfg = ek.OptimizeConfig(
+        group="2222", guidance={"kind": "image", "target": "bird", "outline": "fish",
+                                "outline_weight": 50.0},
+        mesh_resolution=6, render_size=32, batch_size=1, steps=12, texture_size=16,
+        augment=False, lattice=True, lr_lattice=0.05)
+    opt = ek.TileOptimizer(cfg)
+    rows = [opt.step() for _ in range(cfg.steps)]
+    first = rows[0]["outline"]
+    # the logged term is the procrustes distance of the (deformed) tile before the step
+    assert first == pytest.approx(procrustes_distance(
+        ek.make_mesh("2222", 6).vertices[opt.mesh.boundary_loop], load_outline("fish")),
+        abs=1e-9)
+    with torch.no_grad():
+        V = opt.vertices().numpy()
+    assert procrustes_distance(V[opt.mesh.boundary_loop], load_outline("fish")) < 0.8 * first
+    assert ek.check_tile(opt.mesh, opt.deformed_group(), V).ok
