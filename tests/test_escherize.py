@@ -150,3 +150,17 @@ def test_outline_term_beside_the_image_guidance_pulls_the_tile_to_the_outline():
         V = opt.vertices().numpy()
     assert procrustes_distance(V[opt.mesh.boundary_loop], load_outline("fish")) < 0.8 * first
     assert ek.check_tile(opt.mesh, opt.deformed_group(), V).ok
+
+
+def test_benchmark_script_runs_on_the_held_out_set(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_escherize.py"
+    spec = importlib.util.spec_from_file_location("bench_escherize", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert len(mod.heldout_targets()) >= 10
+    rows = mod.main(["--quick", "--no-baseline"])
+    assert len(rows) == 2 and all(r["valid"] for r in rows)
+    assert "median procrustes distance" in capsys.readouterr().out
