@@ -199,7 +199,23 @@ def main(argv=None) -> int:
                   f"{len(args.prompt)}", file=sys.stderr)
             return 2
     else:
+        if args.method == "fit" and args.resume:
+            print("error: --resume continues a --method render run; the outline fit "
+                  "(--method fit, the default) takes seconds: run it again", file=sys.stderr)
+            return 2
         if args.method == "fit":
+            # the options shared with the raster loop are checked as for it, before any work
+            shared = argparse.Namespace(**vars(args))
+            shared.steps = 0 if args.steps is None else args.steps
+            shared.mesh_resolution = (24 if args.mesh_resolution is None
+                                      else args.mesh_resolution)
+            try:
+                from .optimize import resolve_device
+
+                resolve_device(_config_from(shared, {"kind": "image",
+                                                     "target": args.target}).device)
+            except BAD_INPUT as err:
+                return _error(err)
             return _escherize(args)
         if args.group == "auto" or args.groups:
             print("error: --method render fits one group; give --group NAME",

@@ -153,21 +153,24 @@ def test_unwritable_output_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     _one_line_error(capsys, "permission denied", "ro")
 
 
+RENDER = [*TINY, "--method", "render"]  # the raster loop: the runs that resume
+
+
 def test_existing_run_needs_resume_or_overwrite(tmp_path, capsys):
     out = str(tmp_path / "r")
-    assert main(["escherize", "--target", "bird", "--out", out, *TINY]) == 0
+    assert main(["escherize", "--target", "bird", "--out", out, *RENDER]) == 0
     capsys.readouterr()
-    assert main(["escherize", "--target", "bird", "--out", out, *TINY]) == 2
+    assert main(["escherize", "--target", "bird", "--out", out, *RENDER]) == 2
     err = _one_line_error(capsys, "--resume", "--overwrite", "--out")
     assert "=True" not in err and "out_dir" not in err
-    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--steps", "2",
+    assert main(["escherize", "--target", "bird", "--out", out, *RENDER, "--steps", "2",
                  "--resume", "--seed", "5"]) == 2
     err = _one_line_error(capsys, "seed: saved 0, given 5", "--out")
     assert "out_dir" not in err
-    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--resume",
+    assert main(["escherize", "--target", "bird", "--out", out, *RENDER, "--resume",
                  "--overwrite"]) == 2
     _one_line_error(capsys, "exclude each other")
-    assert main(["escherize", "--target", "bird", "--out", out, *TINY, "--overwrite",
+    assert main(["escherize", "--target", "bird", "--out", out, *RENDER, "--overwrite",
                  "--seed", "5"]) == 0
     # render-tiling's bad input
     capsys.readouterr()

@@ -127,7 +127,8 @@ def test_escherize_command_writes_a_loadable_run(tmp_path, capsys):
 def test_escherize_command_bad_target_is_a_clear_error(tmp_path, capsys):
     assert main(["escherize", "--target", str(tmp_path / "none.svg"), "--out",
                  str(tmp_path / "o")]) == 2
-    assert "no such file" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "none.svg" in err and "existing" in err and "Traceback" not in err
     assert main(["escherize", "--target", "bird", "--group", "*632", "--out",
                  str(tmp_path / "o")]) == 2
     assert "only mirrors" in capsys.readouterr().err
