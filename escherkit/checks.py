@@ -79,15 +79,97 @@ def outline(mesh: TileMesh, V) -> np.ndarray:
 def tiling_overlap_gap(polygons, window) -> tuple[float, float]:
     """Overlap and gap of ``polygons`` (list of (b,2) arrays) inside ``window``.
 
-    Returns ``(overlap, gap)`` relative to the window's area: overlap is the area covered
-    twice or more (sum of clipped areas minus the area of their union), gap the area of
-    the window covered by none.
+    Returns ``(overlap, gap)`` relative to the window's area.  Overlap is the sum of the
+    areas of the pairwise intersections (clipped to the window); gap is the window's area
+    minus the area covered, ``sum of clipped areas - overlap`` (exact where no point is
+    covered three times or more; never below the true gap).  Only pairwise intersections
+    and sums are used, in GEOS's snap-rounding overlay on a grid of 1e-12 of the window
+    (fully robust; the snapping changes areas by about 1e-12 of the window): in floating
+    overlay, copies whose common edges differ in the last bit can come back with a wrong
+    area (issue 9: a union 6% short, an intersection of two neighbours of 95% of a tile).
     """
     W = window if hasattr(window, "area") else box(*window)
-    clipped = [shapely.make_valid(Polygon(p)).intersection(W) for p in polygons]
-    total = sum(c.area for c in clipped)
-    union = shapely.union_all(clipped).area
-    return (total - union) / W.area, (W.area - union) / W.area
+    x0, y0, x1, y1 = W.bounds
+    grid = 1e-12 * max(x1 - x0, y1 - y0)
+    if len({np.shape(p) for p in polygons}) == 1:
+        polys = shapely.polygons(np.asarray(polygons, dtype=np.float64))
+    else:
+        polys = np.array([Polygon(p) for p in polygons], dtype=object)
+    polys = shapely.set_precision(polys, grid)
+    clipped = shapely.intersection(polys, shapely.set_precision(W, grid), grid_size=grid)
+    clipped = clipped[~shapely.is_empty(clipped)]
+    total = float(shapely.area(clipped).sum())
+    overlap = 0.0
+    if len(clipped) > 1:
+        i, j = shapely.STRtree(clipped).query(clipped, predicate="intersects")
+        i, j = i[i < j], j[i < j]
+        # copies that share an edge touch but have disjoint interiors (an exact predicate
+        # on the snapped coordinates); only the others can add area
+        hit = shapely.relate_pattern(clipped[i], clipped[j], "T********")
+        if hit.any():
+            overlap = float(shapely.area(shapely.intersection(
+                clipped[i[hit]], clipped[j[hit]], grid_size=grid)).sum())
+    return overlap / W.area, max(W.area - (total - overlap), 0.0) / W.area
+
+
+MIN_AREA_RATIO = 1e-9
+"""Smallest triangle a valid tile may have, relative to the mean triangle ``area / #faces``.
+
+Why this figure: the solve's positions are accurate to about ``delta = 1e-13`` of the
+tile's size ``s`` (measured residuals and one step of refinement in extended precision
+give 1e-15 to 1e-13), so a triangle's area is known to about ``delta * s * h`` with ``h
+<= s / resolution`` its longest edge; against a mean triangle ``s^2 / (2 resolution^2)``
+that is a relative error of ``2 delta resolution``, 6e-12 at resolution 30 and 2e-11 at
+100.  Below 1e-9 the sign of a triangle is no longer certain in float64 (in the exact
+theorem every such tile is valid; the stored tile may not be).  A tile whose smallest
+triangle is below it is invalid (:attr:`TileReport.min_area_ratio`).
+"""
+
+
+def min_area_ratio(mesh: TileMesh, V) -> float:
+    """Smallest signed triangle area of V over the mean triangle area (tile area / #faces).
+
+    At least :data:`MIN_AREA_RATIO` for a tile that float64 represents faithfully.
+    """
+    areas = signed_areas(V, mesh.faces)
+    return float(areas.min() / (get_group(mesh.group).area / len(areas)))
+
+
+def _triangle_angles(V, F) -> np.ndarray:
+    """(m, 3) signed interior angles of triangles F at their three corners."""
+    out = np.empty((len(F), 3))
+    for k in range(3):
+        a, b, c = V[F[:, k]], V[F[:, (k + 1) % 3]], V[F[:, (k + 2) % 3]]
+        u, w = b - a, c - a
+        out[:, k] = np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], (u * w).sum(axis=1))
+    return out
+
+
+def angle_defect(mesh: TileMesh, group: GroupSpec | str, V) -> float:
+    """Largest deviation of an orbifold point's total angle from the one it must have.
+
+    The angles of the triangles around each point of the orbifold are summed over all of
+    its copies in the tile: an interior vertex, a vertex of a paired side with its twin,
+    a mirror vertex (pi), a class of corners (the rest total: 2 pi / n at a cone point,
+    pi / n at a mirror corner).  With every triangle positive, each total is a positive
+    integer multiple of the required one (the fan closes): a defect of 0 means the map
+    wraps once around every vertex, i.e. it is a local homeomorphism of the orbifold.
+    """
+    from .embedding import tutte_system
+    from .groups.orbifold import corner_classes
+
+    group = get_group(group)
+    V = _as_numpy(V)
+    roles = tutte_system(mesh, group).roles
+    ang = np.bincount(mesh.faces.ravel(), weights=_triangle_angles(V, mesh.faces).ravel(),
+                      minlength=mesh.n_vertices)
+    defects = [np.abs(ang[roles.interior] - 2 * np.pi),
+               np.abs(ang[roles.pair_a] + ang[roles.pair_b] - 2 * np.pi),
+               np.abs(ang[roles.mirror] - np.pi)]
+    for cc in corner_classes(group):
+        ids = [int(mesh.corners[c]) for c in cc.members]
+        defects.append(np.array([abs(ang[ids].sum() - cc.angle)]))
+    return float(np.concatenate(defects).max())
 
 
 @dataclass(frozen=True)
@@ -108,6 +190,20 @@ class TileReport:
         the mesh covers the plane twice).
     n_copies : int
         Copies used for the measurement.
+    min_area_ratio : float
+        Smallest triangle area over the mean one; valid needs :data:`MIN_AREA_RATIO`.
+    angle_defect : float
+        Largest deviation of an orbifold point's total angle (:func:`angle_defect`).
+    area_ratio : float
+        Sum of the triangle areas over the group's tile area: 1 for a tile, k when the
+        mesh covers the orbifold k times.
+
+    ``ok`` is decided by the combinatorics, not by polygon unions: positive triangles
+    above the float64 bound, boundary conditions, total angle right at every orbifold
+    point (a local homeomorphism of the orbifold), area ratio 1 (degree one, hence a
+    homeomorphism: the copies tile the plane).  Overlap and gap of the given copies
+    (pairwise intersections and area sums, :func:`tiling_overlap_gap`) must vanish too:
+    they catch copies placed wrongly (``maps``).
     """
 
     flipped: int
@@ -117,17 +213,24 @@ class TileReport:
     simple: bool
     n_copies: int
     tol: float = 1e-9
+    min_area_ratio: float = 1.0
+    angle_defect: float = 0.0
+    area_ratio: float = 1.0
 
     @property
     def ok(self) -> bool:
-        return (self.flipped == 0 and self.simple and self.boundary_residual < self.tol
+        return (self.flipped == 0 and self.min_area_ratio >= MIN_AREA_RATIO and self.simple
+                and self.boundary_residual < self.tol and self.angle_defect < 1e-6
+                and abs(self.area_ratio - 1.0) < 1e-6
                 and self.overlap < self.tol and self.gap < self.tol)
 
     def __str__(self) -> str:
         verdict = "valid" if self.ok else "INVALID"
-        return (f"{verdict} tile: {self.flipped} folded triangles, boundary residual "
-                f"{self.boundary_residual:.2e}, overlap {self.overlap:.2e}, gap "
-                f"{self.gap:.2e} ({self.n_copies} copies)")
+        return (f"{verdict} tile: {self.flipped} folded triangles, smallest triangle "
+                f"{self.min_area_ratio:.2e} of the mean (needs {MIN_AREA_RATIO:.0e}), "
+                f"boundary residual {self.boundary_residual:.2e}, angle defect "
+                f"{self.angle_defect:.2e}, area ratio {self.area_ratio:.9g}, overlap "
+                f"{self.overlap:.2e}, gap {self.gap:.2e} ({self.n_copies} copies)")
 
 
 def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
@@ -157,13 +260,14 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
         reach = np.sqrt(2) * half + 2 * float(np.max(np.linalg.norm(P - c, axis=1)))
         shortest = float(np.min(np.linalg.norm(group.lattice, axis=1)))
         maps = tile_copies(group, V, rings=int(np.ceil(reach / shortest)) + 1)
-    maps = np.asarray(maps)
-    copies = [P @ g[:, :2].T + g[:, 2] for g in maps]
+    maps = np.asarray(maps, dtype=np.float64)
+    Q = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
     lo, hi = np.array(window.bounds[:2]), np.array(window.bounds[2:])
-    copies = [q for q in copies if np.all(q.max(axis=0) >= lo) and np.all(q.min(axis=0) <= hi)]
+    copies = list(Q[(Q.max(axis=1) >= lo).all(axis=1) & (Q.min(axis=1) <= hi).all(axis=1)])
     try:
         overlap, gap = tiling_overlap_gap(copies, window)
     except shapely.errors.GEOSException:  # only for outlines that are far from valid
         overlap = gap = float("inf")
     return TileReport(flipped, residual, max(overlap, 0.0), max(gap, 0.0), simple,
-                      len(copies), tol)
+                      len(copies), tol, min_area_ratio(mesh, V),
+                      angle_defect(mesh, group, V), float(areas.sum() / group.area))
