@@ -19,6 +19,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
+from .checks import MIN_AREA_RATIO, min_area_ratio
 from .groups import GroupSpec, get_group
 from .groups import isometry as iso
 from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
@@ -43,32 +44,88 @@ def theta_from_weights(w) -> np.ndarray:
 
 
 def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
-                 modes: int = 3) -> torch.Tensor:
-    """Random edge parameters (E,) float64 of standard deviation ``std``.
+                 modes: int = 3, laplacian: str = "auto") -> torch.Tensor:
+    """Random edge parameters (E,) float64 of standard deviation ``std`` (at most).
 
     ``smooth=False``: i.i.d. normal per directed edge (such noise averages out: the tile
     barely moves).  ``smooth=True``: a smooth random field over the tile - a few random
     plane waves of a pull along the edge direction, an anisotropic stretch and a level -
     which bends the tile into Escher-like shapes.  Reproducible from ``seed``.
+
+    The tile of the result is representable in float64: where the embedding of ``mesh``
+    (with ``laplacian``) would put a triangle below :data:`~escherkit.checks.MIN_AREA_RATIO`
+    of the mean (a directed Laplacian squeezes a strip of the mesh geometrically, by up
+    to the weight ratio per edge: 19^30 over 30 edges), the field is scaled down to the
+    largest scale (within 1/1024, by bisection) that keeps every triangle above it; the
+    standard deviation returned may then be below ``std``.
     """
     rng = np.random.default_rng(seed)
     if not smooth:
-        return torch.as_tensor(std * rng.standard_normal(mesh.n_edges))
-    X, (src, dst) = mesh.vertices, mesh.edges.T
-    mid, d = 0.5 * (X[src] + X[dst]), X[dst] - X[src]
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    size = float(np.ptp(X, axis=0).max())
+        th = rng.standard_normal(mesh.n_edges)
+    else:
+        X, (src, dst) = mesh.vertices, mesh.edges.T
+        mid, d = 0.5 * (X[src] + X[dst]), X[dst] - X[src]
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        size = float(np.ptp(X, axis=0).max())
 
-    def waves(dim):
-        out = np.zeros((len(mid), dim))
-        for _ in range(modes):
-            k = rng.normal(size=2) * 2 * np.pi / size
-            out += np.cos(mid @ k + rng.uniform(0, 2 * np.pi))[:, None] * rng.normal(size=dim)
-        return out
+        def waves(dim):
+            out = np.zeros((len(mid), dim))
+            for _ in range(modes):
+                k = rng.normal(size=2) * 2 * np.pi / size
+                out += np.cos(mid @ k + rng.uniform(0, 2 * np.pi))[:, None] * rng.normal(size=dim)
+            return out
 
-    pull, stretch, level = waves(2), waves(2), waves(1)[:, 0]
-    th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
-    return torch.as_tensor(std * (th - th.mean()) / th.std())
+        pull, stretch, level = waves(2), waves(2), waves(1)[:, 0]
+        th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
+        th = (th - th.mean()) / th.std()
+    theta = torch.as_tensor(std * th)
+    emb = OrbifoldTutte(mesh, mesh.group, laplacian=laplacian)
+    if tile_representable(emb, theta):
+        return theta
+    lo, hi = 0.0, 1.0  # the largest scale that keeps the tile representable, by bisection
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tile_representable(emb, mid * theta) else (lo, mid)
+    return lo * theta
+
+
+def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
+    """True when the tile of ``embedding`` (at ``theta``, default its own parameters) has
+    no triangle below :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean triangle."""
+    with torch.no_grad():
+        V = embedding(theta)
+    return min_area_ratio(embedding.mesh, V) >= MIN_AREA_RATIO
+
+
+def safe_step(embedding, step, max_halvings: int = 10) -> float:
+    """Run ``step()`` (e.g. ``optimizer.step``) and keep the tile representable.
+
+    The parameters of ``embedding`` (``theta`` and, for the balanced Laplacian, the
+    potential) are remembered before the step; if the tile after it has a triangle below
+    :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean, the step of these parameters is
+    halved, up to ``max_halvings`` times, then undone.  The exact theorem keeps every
+    tile valid; this keeps the float64 tile valid too (a run cannot end on a tile that
+    saving refuses).  Other parameters of the optimiser (texture) keep their full step.
+    Costs one extra solve per call.  Returns the fraction of the step kept (1, 1/2, ...,
+    or 0).
+    """
+    params = list(embedding.parameters())
+    before = [p.detach().clone() for p in params]
+    step()
+    frac = 1.0
+    for k in range(max_halvings + 1):
+        if tile_representable(embedding):
+            return frac
+        if k == max_halvings:
+            break
+        frac *= 0.5
+        with torch.no_grad():
+            for p, b in zip(params, before):
+                p.copy_(0.5 * (p + b))
+    with torch.no_grad():
+        for p, b in zip(params, before):
+            p.copy_(b)
+    return 0.0
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,7 +30,7 @@ import torch
 
 from .atomic import atomic_torch_save, atomic_write_text
 from .checks import TileReport, check_tile, tile_copies
-from .embedding import OrbifoldTutte
+from .embedding import OrbifoldTutte, safe_step
 from .groups import get_group
 from .groups import isometry as iso
 from .mesh import make_mesh
@@ -309,10 +309,10 @@ class TileOptimizer:
             diag.update(o.diagnostics)
         loss = torch.stack([x.float() for x in losses]).sum()
         loss.backward()
-        try:
-            self.optimizer.step()
+        try:  # a step that would squeeze a triangle below float64's reach is shortened
+            safe_step(self.embedding, self.optimizer.step)
         except KeyboardInterrupt:  # finish the update so the state stays consistent
-            self.optimizer.step()
+            safe_step(self.embedding, self.optimizer.step)
             raise
         self.step_count += 1
         row = {"step": self.step_count, "loss": float(loss.detach()), "textured": int(textured),
