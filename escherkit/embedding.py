@@ -503,6 +503,56 @@ def solve_tutte(system: TutteSystem, w: torch.Tensor) -> torch.Tensor:
     return torch.stack([_TutteSolve.apply(wi, system) for wi in w]).reshape(-1, system.n, 2)
 
 
+def circulation_matrix(mesh: TileMesh, group: GroupSpec | str) -> sp.csr_matrix:
+    """(E, F) sparse ``C``: ``c = C @ phi`` is the co-boundary of a potential ``phi`` on the
+    faces, as the system's directed edges see it (``c_ij = -c_ji``).
+
+    ``c_ij = phi(face left of i->j) - phi(face right of it)``.  Across a mirror the face
+    outside counts 0 (its mirror image carries ``-phi``: the potential is twisted, its sign
+    follows the orientation of the copy, so that ``c`` is the same on every copy); across
+    side ``a`` of a pairing ``g`` the face outside is the face inside at the twin edge on
+    side ``b``, with the sign ``det g``, and the twin edge itself gets no circulation (a
+    glued edge is one edge of the orbifold, its circulation goes on one copy).
+    In every vertex's (glued) equation ``c`` sums to zero, and over a closed loop of faces
+    it has no flux: weights ``S + |c| + c`` (``S`` symmetric) are balanced and drift-free.
+    """
+    group = get_group(group)
+    n, E, F = mesh.n_vertices, mesh.n_edges, len(mesh.faces)
+    src, dst = mesh.edges[:, 0], mesh.edges[:, 1]
+    key = src * n + dst
+
+    def edge(u, v):
+        return np.searchsorted(key, np.asarray(u) * n + np.asarray(v))
+
+    left, right = np.full(E, -1), np.full(E, -1)
+    for k in range(3):
+        e = edge(mesh.faces[:, k], mesh.faces[:, (k + 1) % 3])
+        left[e] = np.arange(F)
+        right[edge(dst[e], src[e])] = np.arange(F)
+    rows = [np.arange(E)[left >= 0], np.arange(E)[right >= 0]]
+    cols = [left[left >= 0], right[right >= 0]]
+    vals = [np.ones((left >= 0).sum()), -np.ones((right >= 0).sum())]
+    zero = np.zeros(E, dtype=bool)
+    for p in group.pairings:
+        A = mesh.sides[p.a]
+        B = mesh.sides[p.b] if p.reverses_orientation else mesh.sides[p.b][::-1]
+        sign = float(np.sign(np.linalg.det(p.g[:, :2])))
+        for u, v, bu, bv in zip(A[:-1], A[1:], B[:-1], B[1:]):
+            eb = edge([bu, bv], [bv, bu])
+            zero[eb] = True
+            fb = max(left[eb[0]], right[eb[0]])  # the face inside at the twin edge
+            for e in edge([u, v], [v, u]):
+                rows.append([e])
+                cols.append([fb])
+                vals.append([sign if left[e] < 0 else -sign])
+    rows, cols, vals = map(np.concatenate, (rows, cols, vals))
+    keep = ~zero[rows]
+    return sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(E, F))
+
+
+SMOOTH_ABS = 0.01  # |c| is sqrt(c^2 + SMOOTH_ABS^2): smooth, even, and w > S stays true
+
+
 class OrbifoldTutte(torch.nn.Module):
     """Vertex positions of a valid tile as a differentiable function of edge parameters.
 
@@ -518,15 +568,27 @@ class OrbifoldTutte(torch.nn.Module):
     theta : torch.nn.Parameter, (E,) float64
         One parameter per directed edge; zero (uniform weights 0.5) at start.
 
-    laplacian : {"auto", "directed", "symmetric"}
+    laplacian : {"auto", "directed", "symmetric", "balanced"}
         ``"directed"``: one weight per directed edge, the Laplacian need not be symmetric
         (paper, Sec. 3.3).  ``"symmetric"``: the weights of an edge's two directions are
-        averaged.  ``"auto"`` (default) is directed, except for the groups whose boundary
-        conditions are kept by a translation (o, o/hexagon, xx, **, *x): there a directed
-        Laplacian has no harmonic solution with the group's fixed lattice (the random
-        walk drifts), the pinned gauge vertex absorbs the defect, and the tile can fold;
-        with symmetric weights the pinned equation holds by itself and the tile is always
-        valid (Gortler, Gotsman & Thurston 2006).
+        averaged.  ``"balanced"``: directed weights ``w = S + |c| + c`` with ``S`` the
+        symmetric weights of ``theta`` and ``c = C @ potential`` the co-boundary of a
+        potential on the faces (:func:`circulation_matrix`; ``|c|`` smoothed).  ``"auto"``
+        (default) is directed, except for the groups whose boundary conditions are kept
+        by a translation (o, o/hexagon, xx, **, *x): there a directed Laplacian has no
+        harmonic solution with the group's fixed lattice unless the random walk has no
+        drift (the pinned gauge vertex absorbs the defect and the tile can fold), and
+        "auto" is "balanced".  Balanced weights are exactly the positive directed weights
+        whose in-weight equals the out-weight at every vertex (``c`` a circulation) with
+        no drift (``c`` without flux around the lattice, i.e. a co-boundary): the
+        stationary walk is uniform, the drift is ``sum_ij c_ij k_ij = 0``, so the glued
+        harmonic equations, the pinned vertex's included, all hold: every tile is valid.
+        Conversely, for any valid tile and positive barycentric weights ``P`` of it, the
+        stationary ``pi_i P_ij`` are balanced and drift-free and reproduce the tile:
+        every valid tile is reached (up to the range of ``S``), which the symmetric
+        weights do not do.
+    potential : torch.nn.Parameter (F,) float64 or None
+        For ``"balanced"``: one value per face, zero at start; ``None`` otherwise.
 
     Calling ``emb(theta=None)`` returns (n,2) float64 positions in the group's canonical
     frame (or (B,n,2) for ``theta`` of shape (B,E)), on ``theta``'s device.  The solve
@@ -536,28 +598,44 @@ class OrbifoldTutte(torch.nn.Module):
     def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto"):
         super().__init__()
         group = get_group(group)
-        if laplacian not in ("auto", "directed", "symmetric"):
-            raise ValueError("laplacian must be 'auto', 'directed' or 'symmetric', "
-                             f"got {laplacian!r}")
+        if laplacian not in ("auto", "directed", "symmetric", "balanced"):
+            raise ValueError("laplacian must be 'auto', 'directed', 'symmetric' or "
+                             f"'balanced', got {laplacian!r}")
         if mesh.group != group.name:
             raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
                              f"{group.name!r}")
         self.mesh, self.group = mesh, group
         self.system = tutte_system(mesh, group)
         if laplacian == "auto":
-            laplacian = "symmetric" if len(self.system.roles.gauge) else "directed"
+            laplacian = "balanced" if len(self.system.roles.gauge) else "directed"
         self.laplacian = laplacian
         self.theta = torch.nn.Parameter(torch.zeros(mesh.n_edges, dtype=torch.float64))
+        if laplacian == "balanced":
+            C = circulation_matrix(mesh, group).tocoo()
+            self._circulation = (torch.as_tensor(C.row, dtype=torch.int64),
+                                 torch.as_tensor(C.col, dtype=torch.int64),
+                                 torch.as_tensor(C.data, dtype=torch.float64))
+            self.potential = torch.nn.Parameter(
+                torch.zeros(len(mesh.faces), dtype=torch.float64))
+        else:
+            self.register_parameter("potential", None)
 
     @property
     def n_edges(self) -> int:
         return self.mesh.n_edges
 
     def weights(self, theta: torch.Tensor | None = None) -> torch.Tensor:
-        """Weights (E,) or (B,E) actually used in the Laplacian for ``theta``."""
+        """Weights (E,) or (B,E) actually used in the Laplacian for ``theta`` (and, for
+        ``"balanced"``, the module's ``potential``)."""
         w = weights_from_theta(self.theta if theta is None else theta)
-        if self.laplacian == "symmetric":
+        if self.laplacian in ("symmetric", "balanced"):
             w = 0.5 * (w + w[..., torch.from_numpy(self.system.reverse).to(w.device)])
+        if self.laplacian == "balanced":
+            row, col, val = (t.to(w.device) for t in self._circulation)
+            phi = self.potential.to(device=w.device, dtype=torch.float64)
+            c = torch.zeros(self.n_edges, dtype=torch.float64, device=w.device).index_add(
+                0, row, val * phi[col])
+            w = w + torch.sqrt(c * c + SMOOTH_ABS ** 2) + c
         return w
 
     def forward(self, theta: torch.Tensor | None = None) -> torch.Tensor:

@@ -8,6 +8,8 @@ positive weights for which the tile solves the harmonic equations (paper, Theore
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
 
 from .checks import _as_numpy
 from .groups import isometry as iso
@@ -83,20 +85,80 @@ def reproducing_weights(system, V) -> tuple[np.ndarray, list[np.ndarray]]:
     return w, groups
 
 
+def harmonic_matrix(system, V) -> sp.csr_matrix:
+    """(R, E) ``M`` with ``M @ w = 0`` iff positions V (n,2) solve the harmonic equations of
+    ``system`` for weights ``w`` (one row per harmonic equation; ``V`` must satisfy the
+    boundary conditions, and then ``system.solve(w) == V`` for any such ``w``)."""
+    x = _as_numpy(V).reshape(-1)
+    nnz = len(system.rows)
+    G = sp.csr_matrix((x[system.cols], (system.rows, np.arange(nnz))), shape=(2 * system.n, nnz))
+    keep = np.ones(2 * system.n, dtype=bool)
+    keep[system.constraint_rows] = False
+    return (G @ system.coef).tocsr()[np.nonzero(keep)[0]]
+
+
+def _feasible(A_eq, n_var, bounds):
+    res = linprog(np.zeros(n_var), A_eq=A_eq, b_eq=np.zeros(A_eq.shape[0]), bounds=bounds,
+                  method="highs")
+    return res.x if res.status == 0 else None
+
+
 def reproducing_theta(system, V, low: float = 0.0505, high: float = 0.9495) -> np.ndarray:
     """Parameters theta (E,) of :class:`~escherkit.OrbifoldTutte` (directed) that give V.
 
-    Each equation's weights are rescaled into ``[low, high]``; raises ValueError when
-    their spread is too wide for the bounded weights 0.05 + 0.9 sigmoid(theta).
+    Each equation's mean-value weights are rescaled into ``[low, high]``.  Where their
+    spread is too wide for that (mean-value weights are one choice among many), a small
+    linear program per vertex equation looks for other positive weights in ``[low,
+    high]`` that the vertex's equation accepts; ValueError ("needs weights beyond the
+    range") only when that program is infeasible.
     """
     from .embedding import theta_from_weights
 
     w, groups = reproducing_weights(system, V)
     w = w.copy()
+    M = None
     for ids in groups:
         s = high / w[ids].max()
-        if w[ids].min() * s < low:
-            raise ValueError(f"weight spread {w[ids].max() / w[ids].min():.3g} exceeds "
-                             f"{high / low:.3g}; the tile needs weights beyond [0.05, 0.95]")
-        w[ids] *= s
+        if w[ids].min() * s >= low:
+            w[ids] *= s
+            continue
+        if M is None:
+            M = harmonic_matrix(system, V).tocsc()
+        sub = M[:, ids]
+        sub = sub[np.unique(sub.nonzero()[0])]
+        x = _feasible(sub, len(ids), [(low, high)] * len(ids))
+        if x is None:
+            raise ValueError(f"the tile needs weights beyond the range [{low}, {high}] at "
+                             f"one vertex (mean-value spread {w[ids].max() / w[ids].min():.3g}"
+                             f"; a linear program found no weights in the range)")
+        w[ids] = np.clip(x, low, high)
     return theta_from_weights(w)
+
+
+def symmetric_weights(system, V):
+    """Positive symmetric weights (``w_ij = w_ji``, each at least 1) for which V solves
+    ``system``, from a linear program; ``None`` when there are none."""
+    M = harmonic_matrix(system, V)
+    rev = system.reverse
+    pair = np.minimum(np.arange(len(rev)), rev)
+    uniq, idx = np.unique(pair, return_inverse=True)
+    T = sp.csr_matrix((np.ones(len(rev)), (np.arange(len(rev)), idx.ravel())),
+                      shape=(len(rev), len(uniq)))
+    u = _feasible((M @ T).tocsr(), len(uniq), [(1.0, None)] * len(uniq))
+    return None if u is None else T @ u
+
+
+def balanced_weights(system, V, circulation):
+    """Balanced drift-free weights for V: ``w >= 1`` with ``w - w_reverse = 2 C phi``
+    (``C`` = ``circulation``, see :func:`escherkit.embedding.circulation_matrix``), from a
+    linear program.  Returns ``(w, phi)`` or ``None`` when there are none."""
+    M = harmonic_matrix(system, V)
+    E, F = circulation.shape
+    D = sp.eye(E, format="csr") - sp.csr_matrix((np.ones(E), (np.arange(E), system.reverse)),
+                                                shape=(E, E))
+    A = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], F))]),
+                   sp.hstack([D, -2 * circulation])]).tocsr()
+    cost = np.concatenate([np.ones(E), np.zeros(F)])  # the smallest such weights
+    res = linprog(cost, A_eq=A, b_eq=np.zeros(A.shape[0]),
+                  bounds=[(1.0, None)] * E + [(None, None)] * F, method="highs")
+    return None if res.status != 0 else (res.x[:E], res.x[E:])
