@@ -142,6 +142,8 @@ def _render_tiling(args) -> int:
     params = torch.load(run / "params.pt", weights_only=False)
     with torch.no_grad():
         opt.embedding.theta.copy_(params["theta"])
+        if opt.embedding.potential is not None and "potential" in params:
+            opt.embedding.potential.copy_(params["potential"])
         opt.phi.copy_(params["phi"])
         opt.texture_logits.copy_(params["texture_logits"])
         V = opt.vertices().numpy()

@@ -550,7 +550,10 @@ def circulation_matrix(mesh: TileMesh, group: GroupSpec | str) -> sp.csr_matrix:
     return sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(E, F))
 
 
-SMOOTH_ABS = 0.01  # |c| is sqrt(c^2 + SMOOTH_ABS^2): smooth, even, and w > S stays true
+SMOOTH_ABS = 0.2 * W_MIN
+"""``|c|`` is smoothed to ``sqrt(c^2 + d^2) - d`` (``d = SMOOTH_ABS``): even (so ``w - w_rev =
+2c`` stays exact), zero at ``c = 0`` (no potential: the symmetric weights), and ``w > S - d
+>= 0.8 W_MIN > 0`` since ``sqrt(c^2 + d^2) + c > 0``."""
 
 
 class OrbifoldTutte(torch.nn.Module):
@@ -635,7 +638,7 @@ class OrbifoldTutte(torch.nn.Module):
             phi = self.potential.to(device=w.device, dtype=torch.float64)
             c = torch.zeros(self.n_edges, dtype=torch.float64, device=w.device).index_add(
                 0, row, val * phi[col])
-            w = w + torch.sqrt(c * c + SMOOTH_ABS ** 2) + c
+            w = w + (torch.sqrt(c * c + SMOOTH_ABS ** 2) - SMOOTH_ABS) + c
         return w
 
     def forward(self, theta: torch.Tensor | None = None) -> torch.Tensor:

@@ -314,6 +314,7 @@ def _evaluation_optimizer(obj, guidance):
     if isinstance(obj, TileOptimizer):
         cfg, guidance = obj.config, guidance if guidance is not None else obj.guidances
         theta, phi = obj.embedding.theta.detach(), obj.phi.detach()
+        potential = None if obj.embedding.potential is None else obj.embedding.potential.detach()
         logits = obj.texture_logits.detach().cpu()
     else:
         cfg = getattr(obj, "config", None)
@@ -324,12 +325,15 @@ def _evaluation_optimizer(obj, guidance):
             raise ValueError("tile_metrics: the result has neither .config nor a run_dir "
                              "with config.json; pass a TileOptimizer instead")
         theta = torch.as_tensor(obj.theta, dtype=torch.float64)
+        potential = getattr(obj, "potential", None)
         phi = torch.tensor(float(obj.phi), dtype=torch.float64)
         logits = _logit_texture(obj.texture)
     ev = TileOptimizer(dataclasses.replace(cfg, batch_size=1, augment=False,
                                            device="cpu"), guidance)
     with torch.no_grad():
         ev.embedding.theta.copy_(theta)
+        if potential is not None and ev.embedding.potential is not None:
+            ev.embedding.potential.copy_(torch.as_tensor(potential, dtype=torch.float64))
         ev.phi.copy_(phi)
         ev.texture_logits.copy_(logits)
     return ev

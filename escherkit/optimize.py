@@ -184,7 +184,7 @@ class TileOptimizer:
         lr_theta = cfg.lr_texture if cfg.equal_learning_rates else cfg.lr_theta
         groups = [{"params": [self.texture_logits], "lr": cfg.lr_texture}]
         if cfg.optimize_geometry:
-            groups += [{"params": [self.embedding.theta], "lr": lr_theta},
+            groups += [{"params": list(self.embedding.parameters()), "lr": lr_theta},
                        {"params": [self.phi], "lr": cfg.lr_phi}]
         self.optimizer = torch.optim.Adam(groups)
         if guidance is None:
@@ -326,6 +326,7 @@ class TileOptimizer:
         state = {
             "step": self.step_count,
             "theta": self.embedding.theta.detach().clone(),
+            **_potential(self.embedding),
             "phi": self.phi.detach().clone(),
             "texture_logits": self.texture_logits.detach().cpu().clone(),
             "optimizer": self.optimizer.state_dict(),
@@ -341,6 +342,8 @@ class TileOptimizer:
     def load_state_dict(self, state: dict) -> None:
         with torch.no_grad():
             self.embedding.theta.copy_(state["theta"])
+            if self.embedding.potential is not None and "potential" in state:
+                self.embedding.potential.copy_(state["potential"])
             self.phi.copy_(state["phi"])
             self.texture_logits.copy_(state["texture_logits"].to(self.device))
         self.optimizer.load_state_dict(state["optimizer"])
@@ -371,6 +374,13 @@ class OptimizeResult:
     report: TileReport
     run_dir: Path | None
     config: OptimizeConfig | None = None
+    potential: np.ndarray | None = None  # per face, for the balanced Laplacian
+
+
+def _potential(embedding) -> dict:
+    """``{"potential": ...}`` for an embedding with a balanced Laplacian, else ``{}``."""
+    p = embedding.potential
+    return {} if p is None else {"potential": p.detach().clone()}
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
@@ -399,7 +409,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     if not report.ok:
         raise RuntimeError(f"refusing to save an invalid tile: {report}")
     atomic_write_text(run_dir / "config.json", json.dumps(opt.config.to_dict(), indent=2))
-    atomic_torch_save({"theta": opt.embedding.theta.detach().clone(),
+    atomic_torch_save({"theta": opt.embedding.theta.detach().clone(), **_potential(opt.embedding),
                         "phi": opt.phi.detach().clone(),
                         "texture_logits": opt.texture_logits.detach().cpu().clone()},
                        run_dir / "params.pt")
@@ -420,7 +430,8 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
                "final_loss": opt.history[-1]["loss"] if opt.history else None}
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
     return OptimizeResult(opt.mesh, opt.group, V, phi, opt.embedding.theta.detach().numpy(),
-                          tex, list(opt.history), report, run_dir, opt.config)
+                          tex, list(opt.history), report, run_dir, opt.config,
+                          _potential(opt.embedding).get("potential"))
 
 
 def tile_picture(opt: TileOptimizer, size: int = 512) -> np.ndarray:
@@ -517,7 +528,8 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         tex = opt.texture().detach().cpu().numpy()
     return OptimizeResult(opt.mesh, opt.group, V, float(opt.phi.detach()),
                           opt.embedding.theta.detach().numpy(), tex, list(opt.history),
-                          check_tile(opt.mesh, opt.group, V), None, opt.config)
+                          check_tile(opt.mesh, opt.group, V), None, opt.config,
+                          _potential(opt.embedding).get("potential"))
 
 
 class LiveView:

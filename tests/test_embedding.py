@@ -86,8 +86,8 @@ def test_gradient_matches_finite_differences(name):
 
 def test_gradient_through_symmetric_laplacian():
     mesh = ek.make_mesh("o", 4)
-    emb = ek.OrbifoldTutte(mesh, "o")
-    assert emb.laplacian == "symmetric"
+    emb = ek.OrbifoldTutte(mesh, "o", laplacian="symmetric")
+    assert emb.laplacian == "symmetric" and emb.potential is None
     theta = random_theta(mesh.n_edges, 1.0, seed=2).requires_grad_()
     assert torch.autograd.gradcheck(lambda t: emb(t), (theta,), eps=1e-6, atol=1e-7)
 
