@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,7 +97,11 @@ def tiling_overlap_gap(polygons, window) -> tuple[float, float]:
     else:
         polys = np.array([Polygon(p) for p in polygons], dtype=object)
     polys = shapely.set_precision(polys, grid)
-    clipped = shapely.intersection(polys, shapely.set_precision(W, grid), grid_size=grid)
+    if shapely.equals_exact(W, box(x0, y0, x1, y1), tolerance=0.0) or W.equals(
+            box(x0, y0, x1, y1)):  # a rectangle: clip, then snap the cut points to the grid
+        clipped = shapely.set_precision(shapely.clip_by_rect(polys, x0, y0, x1, y1), grid)
+    else:
+        clipped = shapely.intersection(polys, shapely.set_precision(W, grid), grid_size=grid)
     clipped = clipped[~shapely.is_empty(clipped)]
     total = float(shapely.area(clipped).sum())
     overlap = 0.0
@@ -160,16 +165,26 @@ def angle_defect(mesh: TileMesh, group: GroupSpec | str, V) -> float:
 
     group = get_group(group)
     V = _as_numpy(V)
-    roles = tutte_system(mesh, group).roles
+    per_mesh = _ANGLE_TARGETS.setdefault(mesh, {})
+    if group.name not in per_mesh:
+        roles = tutte_system(mesh, group).roles
+        classes = corner_classes(group)
+        members = [np.array([int(mesh.corners[c]) for c in cc.members]) for cc in classes]
+        # each orbifold point: its vertex ids (1 or 2, or a class of corners), its angle
+        points = ([np.array([i]) for i in roles.interior]
+                  + [np.array([a, b]) for a, b in zip(roles.pair_a, roles.pair_b)]
+                  + [np.array([i]) for i in roles.mirror] + members)
+        target = np.concatenate([np.full(len(roles.interior) + len(roles.pair_a), 2 * np.pi),
+                                 np.full(len(roles.mirror), np.pi), [cc.angle for cc in classes]])
+        sizes = np.array([len(p) for p in points])
+        per_mesh[group.name] = (np.concatenate(points), np.cumsum(sizes) - sizes, target)
+    ids, starts, target = per_mesh[group.name]
     ang = np.bincount(mesh.faces.ravel(), weights=_triangle_angles(V, mesh.faces).ravel(),
                       minlength=mesh.n_vertices)
-    defects = [np.abs(ang[roles.interior] - 2 * np.pi),
-               np.abs(ang[roles.pair_a] + ang[roles.pair_b] - 2 * np.pi),
-               np.abs(ang[roles.mirror] - np.pi)]
-    for cc in corner_classes(group):
-        ids = [int(mesh.corners[c]) for c in cc.members]
-        defects.append(np.array([abs(ang[ids].sum() - cc.angle)]))
-    return float(np.concatenate(defects).max())
+    return float(np.abs(np.add.reduceat(ang[ids], starts) - target).max())
+
+
+_ANGLE_TARGETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,9 @@ def theta_from_weights(w) -> np.ndarray:
     return np.log(p) - np.log1p(-p)
 
 
+_CHECK_EMBEDDINGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
                  modes: int = 3, laplacian: str = "auto") -> torch.Tensor:
     """Random edge parameters (E,) float64 of standard deviation ``std`` (at most).
@@ -79,7 +82,10 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
         th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
         th = (th - th.mean()) / th.std()
     theta = torch.as_tensor(std * th)
-    emb = OrbifoldTutte(mesh, mesh.group, laplacian=laplacian)
+    per_mesh = _CHECK_EMBEDDINGS.setdefault(mesh, {})
+    if laplacian not in per_mesh:
+        per_mesh[laplacian] = OrbifoldTutte(mesh, mesh.group, laplacian=laplacian)
+    emb = per_mesh[laplacian]  # its own parameters are never changed: theta is passed in
     if tile_representable(emb, theta):
         return theta
     lo, hi = 0.0, 1.0  # the largest scale that keeps the tile representable, by bisection
