@@ -34,6 +34,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=10_000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--progress", action="store_true", help="a line per group and resolution")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     names = ek.group_names()
@@ -78,6 +79,10 @@ def main(argv=None):
             smallest = min(smallest, r.min_area_ratio)
             if not r.ok and first_bad is None:
                 first_bad = (name, res, kind, str(r))
+        if args.progress:
+            done = sum(c[0] for c in counts.values())
+            print(f"  {name} res {res}: {done} tiles, "
+                  f"{sum(c[1] for c in counts.values())} invalid so far", flush=True)
     dt = time.perf_counter() - t0
     total = sum(c[0] for c in counts.values())
     print(f"{total} tiles, {len(names)} variants, resolutions {RESOLUTIONS}: "
