@@ -35,10 +35,12 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=10_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="a line per group and resolution")
+    ap.add_argument("--max-resolution", type=int, default=30)
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     names = ek.group_names()
-    settings = [(n, r) for n in names for r in RESOLUTIONS]
+    resolutions = tuple(r for r in RESOLUTIONS if r <= args.max_resolution)
+    settings = [(n, r) for n in names for r in resolutions]
     per = int(np.ceil(args.trials / len(settings)))
     counts = {"random": [0, 0], "saturated+guard": [0, 0]}
     scaled = shortened = undone = 0
@@ -85,7 +87,7 @@ def main(argv=None):
                   f"{sum(c[1] for c in counts.values())} invalid so far", flush=True)
     dt = time.perf_counter() - t0
     total = sum(c[0] for c in counts.values())
-    print(f"{total} tiles, {len(names)} variants, resolutions {RESOLUTIONS}: "
+    print(f"{total} tiles, {len(names)} variants, resolutions {resolutions}: "
           f"{sum(c[1] for c in counts.values())} invalid")
     for kind, (n, bad) in counts.items():
         print(f"  {kind:16s} {n:6d} tiles, {bad} invalid")

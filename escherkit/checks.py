@@ -276,8 +276,14 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
         shortest = float(np.min(np.linalg.norm(group.lattice, axis=1)))
         maps = tile_copies(group, V, rings=int(np.ceil(reach / shortest)) + 1)
     maps = np.asarray(maps, dtype=np.float64)
-    Q = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
     lo, hi = np.array(window.bounds[:2]), np.array(window.bounds[2:])
+    # copies whose disc around the moved centroid misses the window cannot touch it
+    radius = float(np.max(np.linalg.norm(P - c, axis=1)))
+    centre = maps[:, :, :2] @ c + maps[:, :, 2]
+    near = np.all((centre + radius >= lo) & (centre - radius <= hi), axis=1)
+    near[0] = True
+    maps = maps[near]
+    Q = np.matmul(P[None], maps[:, :, :2].transpose(0, 2, 1)) + maps[:, None, :, 2]
     copies = list(Q[(Q.max(axis=1) >= lo).all(axis=1) & (Q.min(axis=1) <= hi).all(axis=1)])
     try:
         overlap, gap = tiling_overlap_gap(copies, window)

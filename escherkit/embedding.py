@@ -58,8 +58,9 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     The tile of the result is representable in float64: where the embedding of ``mesh``
     (with ``laplacian``) would put a triangle below :data:`~escherkit.checks.MIN_AREA_RATIO`
     of the mean (a directed Laplacian squeezes a strip of the mesh geometrically, by up
-    to the weight ratio per edge: 19^30 over 30 edges), the field is scaled down to the
-    largest scale (within 1/1024, by bisection) that keeps every triangle above it; the
+    to the weight ratio per edge: 19^30 over 30 edges), the field is scaled down, close
+    to the largest scale that keeps every triangle above it (its smallest triangle ends
+    within a factor 1000 of the bound, or the scale within 1e-3; a few solves); the
     standard deviation returned may then be below ``std``.
     """
     rng = np.random.default_rng(seed)
@@ -86,12 +87,31 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     if laplacian not in per_mesh:
         per_mesh[laplacian] = OrbifoldTutte(mesh, mesh.group, laplacian=laplacian)
     emb = per_mesh[laplacian]  # its own parameters are never changed: theta is passed in
-    if tile_representable(emb, theta):
+    def ratio(scale):
+        with torch.no_grad():
+            return min_area_ratio(mesh, emb(scale * theta))
+
+    r_hi = ratio(1.0)
+    if r_hi >= MIN_AREA_RATIO:
         return theta
-    lo, hi = 0.0, 1.0  # the largest scale that keeps the tile representable, by bisection
-    for _ in range(10):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if tile_representable(emb, mid * theta) else (lo, mid)
+    # the largest scale in (0, 1) that keeps every triangle above the bound: the smallest
+    # area falls about geometrically with the scale, so interpolate log(area) in the
+    # bracket [lo (passes), hi (fails)], with bisection while the area is not positive
+    lo, hi, r_lo = 0.0, 1.0, ratio(0.0)
+    goal = np.log(10 * MIN_AREA_RATIO)
+    for _ in range(12):
+        if r_hi > 0:
+            t = (np.log(r_lo) - goal) / (np.log(r_lo) - np.log(r_hi))
+            mid = lo + (hi - lo) * float(np.clip(t, 0.05, 0.95))
+        else:
+            mid = 0.5 * (lo + hi)
+        r = ratio(mid)
+        if r >= MIN_AREA_RATIO:
+            lo, r_lo = mid, r
+            if r < 1e3 * MIN_AREA_RATIO or hi - lo < 1e-3:
+                break
+        else:
+            hi, r_hi = mid, r
     return lo * theta
 
 

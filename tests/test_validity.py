@@ -117,7 +117,7 @@ def test_random_theta_stays_representable():
     mesh = ek.make_mesh(g, 30)
     emb = ek.OrbifoldTutte(mesh, g)
     theta = ek.random_theta(mesh, 8, 23)
-    assert 1.0 < float(theta.std()) < 8.0  # scaled down, not to nothing
+    assert 0.5 < float(theta.std()) < 8.0  # scaled down, not to nothing
     r = ek.check_tile(mesh, g, emb(theta).detach())
     assert r.ok and r.min_area_ratio >= MIN_AREA_RATIO, str(r)
     # a field that needs no scaling is returned as drawn
