@@ -36,17 +36,21 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="a line per group and resolution")
     ap.add_argument("--max-resolution", type=int, default=30)
+    ap.add_argument("--shard", default="0/1", help="k/n: run every n-th setting from the k-th "
+                    "(to spread the trials over processes; the totals add up)")
     args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
     names = ek.group_names()
     resolutions = tuple(r for r in RESOLUTIONS if r <= args.max_resolution)
     settings = [(n, r) for n in names for r in resolutions]
     per = int(np.ceil(args.trials / len(settings)))
+    k0, n_shards = (int(x) for x in args.shard.split("/"))
+    settings = settings[k0::n_shards]
     counts = {"random": [0, 0], "saturated+guard": [0, 0]}
     scaled = shortened = undone = 0
     smallest, first_bad = np.inf, None
     t0 = time.perf_counter()
-    for name, res in settings:
+    for si, (name, res) in enumerate(settings):
+        rng = np.random.default_rng([args.seed, k0 + n_shards * si])
         g = ek.get_group(name)
         mesh = ek.make_mesh(g, res)
         emb = ek.OrbifoldTutte(mesh, g)
