@@ -154,3 +154,23 @@ def test_reproducing_theta_refuses_only_what_the_range_cannot_reach():
         reproducing_theta(system, V)
     M = harmonic_matrix(system, V)
     assert np.abs(M @ w).max() < 1e-9  # the matrix of the LP: V solves for w
+
+
+def test_optimiser_trains_checkpoints_and_saves_the_potential(tmp_path):
+    from escherkit.optimize import OptimizeConfig, TileOptimizer, optimize
+
+    cfg = OptimizeConfig(group="o", guidance={"kind": "image", "target": "fish"},
+                         mesh_resolution=5, render_size=32, batch_size=1, steps=3,
+                         texture_size=16, checkpoint_every=3, seed=1)
+    opt = TileOptimizer(cfg)
+    for _ in range(3):
+        opt.step()
+    assert opt.embedding.potential.detach().abs().max() > 0  # Adam moved it
+    again = TileOptimizer(cfg)
+    again.load_state_dict(opt.state_dict())
+    torch.testing.assert_close(again.vertices(), opt.vertices(), rtol=0, atol=0)
+    res = optimize(cfg, out_dir=tmp_path / "run", progress=False)
+    params = torch.load(tmp_path / "run" / "params.pt", weights_only=True)
+    assert params["potential"].shape == (len(res.mesh.faces),)
+    np.testing.assert_array_equal(res.potential, params["potential"].numpy())
+    assert res.report.ok
