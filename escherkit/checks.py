@@ -252,6 +252,10 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
                tol: float = 1e-9) -> TileReport:
     """Check that positions V (n,2) of ``mesh`` make a valid tile of ``group``.
 
+    Valid is decided combinatorially (see :class:`TileReport`): every triangle positive
+    and above :data:`MIN_AREA_RATIO` of the mean, the boundary conditions, the total angle
+    at every orbifold point, the area (degree one).  The overlap and gap of the copies are
+    measured too, from snap-rounded pairwise intersections (:func:`tiling_overlap_gap`).
     ``maps`` (K,2,3) replaces the copies of :func:`tile_copies` (for experiments, e.g. a
     copy moved on purpose); by default enough rings are used to cover the window, a
     box of the size of one lattice cell around the tile.
