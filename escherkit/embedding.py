@@ -22,6 +22,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
+from .checks import MIN_AREA_RATIO, min_area_ratio
 from .groups import GroupSpec, get_group
 from .groups import isometry as iso
 from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
@@ -74,15 +75,26 @@ def theta_from_weights(w, weight_range=WEIGHT_RANGE) -> np.ndarray:
     return np.log(p) - np.log1p(-p)
 
 
+_CHECK_EMBEDDINGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
-                 modes: int = 3) -> torch.Tensor:
-    """Random edge parameters (E,) float64 of standard deviation ``std``.
+                 modes: int = 3, laplacian: str = "auto") -> torch.Tensor:
+    """Random edge parameters (E,) float64 of standard deviation ``std`` (at most).
 
     ``smooth=False``: i.i.d. normal per directed edge (such noise averages out: the tile
     barely moves).  ``smooth=True``: a smooth random field over the tile - a few random
     plane waves of a pull along the edge direction, an anisotropic stretch and a level -
     which bends the tile into Escher-like shapes.  Reproducible from ``seed``.
     ``std`` must be finite and >= 0, ``modes`` (plane waves per field) a positive int.
+
+    The tile of the result is representable in float64: where the embedding of ``mesh``
+    (with ``laplacian``) would put a triangle below :data:`~escherkit.checks.MIN_AREA_RATIO`
+    of the mean (a directed Laplacian squeezes a strip of the mesh geometrically, by up
+    to the weight ratio per edge: 19^30 over 30 edges), the field is scaled down, close
+    to the largest scale that keeps every triangle above it (its smallest triangle ends
+    within a factor 1000 of the bound, or the scale within 1e-3; a few solves); the
+    standard deviation returned may then be below ``std``.
     """
     if not isinstance(mesh, TileMesh):
         raise ValueError(f"mesh: expected a TileMesh (escherkit.make_mesh), got "
@@ -94,22 +106,93 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
         raise ValueError(f"modes: expected a positive int, got {modes!r}")
     rng = np.random.default_rng(seed)
     if not smooth:
-        return torch.as_tensor(std * rng.standard_normal(mesh.n_edges))
-    X, (src, dst) = mesh.vertices, mesh.edges.T
-    mid, d = 0.5 * (X[src] + X[dst]), X[dst] - X[src]
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    size = float(np.ptp(X, axis=0).max())
+        th = rng.standard_normal(mesh.n_edges)
+    else:
+        X, (src, dst) = mesh.vertices, mesh.edges.T
+        mid, d = 0.5 * (X[src] + X[dst]), X[dst] - X[src]
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        size = float(np.ptp(X, axis=0).max())
 
-    def waves(dim):
-        out = np.zeros((len(mid), dim))
-        for _ in range(modes):
-            k = rng.normal(size=2) * 2 * np.pi / size
-            out += np.cos(mid @ k + rng.uniform(0, 2 * np.pi))[:, None] * rng.normal(size=dim)
-        return out
+        def waves(dim):
+            out = np.zeros((len(mid), dim))
+            for _ in range(modes):
+                k = rng.normal(size=2) * 2 * np.pi / size
+                out += np.cos(mid @ k + rng.uniform(0, 2 * np.pi))[:, None] * rng.normal(size=dim)
+            return out
 
-    pull, stretch, level = waves(2), waves(2), waves(1)[:, 0]
-    th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
-    return torch.as_tensor(std * (th - th.mean()) / th.std())
+        pull, stretch, level = waves(2), waves(2), waves(1)[:, 0]
+        th = (pull * d).sum(1) + (stretch * d).sum(1) ** 2 + level
+        th = (th - th.mean()) / th.std()
+    theta = torch.as_tensor(std * th)
+    per_mesh = _CHECK_EMBEDDINGS.setdefault(mesh, {})
+    if laplacian not in per_mesh:
+        per_mesh[laplacian] = OrbifoldTutte(mesh, mesh.group, laplacian=laplacian)
+    emb = per_mesh[laplacian]  # its own parameters are never changed: theta is passed in
+    def ratio(scale):
+        with torch.no_grad():
+            return min_area_ratio(mesh, emb(scale * theta))
+
+    r_hi = ratio(1.0)
+    if r_hi >= MIN_AREA_RATIO:
+        return theta
+    # the largest scale in (0, 1) that keeps every triangle above the bound: the smallest
+    # area falls about geometrically with the scale, so interpolate log(area) in the
+    # bracket [lo (passes), hi (fails)], with bisection while the area is not positive
+    lo, hi, r_lo = 0.0, 1.0, ratio(0.0)
+    goal = np.log(10 * MIN_AREA_RATIO)
+    for _ in range(12):
+        if r_hi > 0:
+            t = (np.log(r_lo) - goal) / (np.log(r_lo) - np.log(r_hi))
+            mid = lo + (hi - lo) * float(np.clip(t, 0.05, 0.95))
+        else:
+            mid = 0.5 * (lo + hi)
+        r = ratio(mid)
+        if r >= MIN_AREA_RATIO:
+            lo, r_lo = mid, r
+            if r < 1e3 * MIN_AREA_RATIO or hi - lo < 1e-3:
+                break
+        else:
+            hi, r_hi = mid, r
+    return lo * theta
+
+
+def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
+    """True when the tile of ``embedding`` (at ``theta``, default its own parameters) has
+    no triangle below :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean triangle."""
+    with torch.no_grad():
+        V = embedding(theta)
+    return min_area_ratio(embedding.mesh, V) >= MIN_AREA_RATIO
+
+
+def safe_step(embedding, step, max_halvings: int = 10) -> float:
+    """Run ``step()`` (e.g. ``optimizer.step``) and keep the tile representable.
+
+    The parameters of ``embedding`` (``theta`` and, for the balanced Laplacian, the
+    potential) are remembered before the step; if the tile after it has a triangle below
+    :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean, the step of these parameters is
+    halved, up to ``max_halvings`` times, then undone.  The exact theorem keeps every
+    tile valid; this keeps the float64 tile valid too (a run cannot end on a tile that
+    saving refuses).  Other parameters of the optimiser (texture) keep their full step.
+    Costs one extra solve per call.  Returns the fraction of the step kept (1, 1/2, ...,
+    or 0).
+    """
+    params = list(embedding.parameters())
+    before = [p.detach().clone() for p in params]
+    step()
+    frac = 1.0
+    for k in range(max_halvings + 1):
+        if tile_representable(embedding):
+            return frac
+        if k == max_halvings:
+            break
+        frac *= 0.5
+        with torch.no_grad():
+            for p, b in zip(params, before):
+                p.copy_(0.5 * (p + b))
+    with torch.no_grad():
+        for p, b in zip(params, before):
+            p.copy_(b)
+    return 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -671,6 +754,59 @@ def solve_tutte(system: TutteSystem, w: torch.Tensor) -> torch.Tensor:
     return torch.stack([_TutteSolve.apply(wi, system) for wi in w]).reshape(-1, system.n, 2)
 
 
+def circulation_matrix(mesh: TileMesh, group: GroupSpec | str) -> sp.csr_matrix:
+    """(E, F) sparse ``C``: ``c = C @ phi`` is the co-boundary of a potential ``phi`` on the
+    faces, as the system's directed edges see it (``c_ij = -c_ji``).
+
+    ``c_ij = phi(face left of i->j) - phi(face right of it)``.  Across a mirror the face
+    outside counts 0 (its mirror image carries ``-phi``: the potential is twisted, its sign
+    follows the orientation of the copy, so that ``c`` is the same on every copy); across
+    side ``a`` of a pairing ``g`` the face outside is the face inside at the twin edge on
+    side ``b``, with the sign ``det g``, and the twin edge itself gets no circulation (a
+    glued edge is one edge of the orbifold, its circulation goes on one copy).
+    In every vertex's (glued) equation ``c`` sums to zero, and over a closed loop of faces
+    it has no flux: weights ``S + |c| + c`` (``S`` symmetric) are balanced and drift-free.
+    """
+    group = get_group(group)
+    n, E, F = mesh.n_vertices, mesh.n_edges, len(mesh.faces)
+    src, dst = mesh.edges[:, 0], mesh.edges[:, 1]
+    key = src * n + dst
+
+    def edge(u, v):
+        return np.searchsorted(key, np.asarray(u) * n + np.asarray(v))
+
+    left, right = np.full(E, -1), np.full(E, -1)
+    for k in range(3):
+        e = edge(mesh.faces[:, k], mesh.faces[:, (k + 1) % 3])
+        left[e] = np.arange(F)
+        right[edge(dst[e], src[e])] = np.arange(F)
+    rows = [np.arange(E)[left >= 0], np.arange(E)[right >= 0]]
+    cols = [left[left >= 0], right[right >= 0]]
+    vals = [np.ones((left >= 0).sum()), -np.ones((right >= 0).sum())]
+    zero = np.zeros(E, dtype=bool)
+    for p in group.pairings:
+        A = mesh.sides[p.a]
+        B = mesh.sides[p.b] if p.reverses_orientation else mesh.sides[p.b][::-1]
+        sign = float(np.sign(np.linalg.det(p.g[:, :2])))
+        for u, v, bu, bv in zip(A[:-1], A[1:], B[:-1], B[1:]):
+            eb = edge([bu, bv], [bv, bu])
+            zero[eb] = True
+            fb = max(left[eb[0]], right[eb[0]])  # the face inside at the twin edge
+            for e in edge([u, v], [v, u]):
+                rows.append([e])
+                cols.append([fb])
+                vals.append([sign if left[e] < 0 else -sign])
+    rows, cols, vals = map(np.concatenate, (rows, cols, vals))
+    keep = ~zero[rows]
+    return sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(E, F))
+
+
+SMOOTH_ABS = 0.2 * W_MIN
+"""``|c|`` is smoothed to ``sqrt(c^2 + d^2) - d`` (``d = SMOOTH_ABS``): even (so ``w - w_rev =
+2c`` stays exact), zero at ``c = 0`` (no potential: the symmetric weights), and ``w > S - d
+>= 0.8 W_MIN > 0`` since ``sqrt(c^2 + d^2) + c > 0``."""
+
+
 class OrbifoldTutte(torch.nn.Module):
     """Vertex positions of a valid tile as a differentiable function of edge parameters.
 
@@ -690,15 +826,27 @@ class OrbifoldTutte(torch.nn.Module):
         Bounds of the edge weights, ``0 < lo < hi`` (default the paper's (0.05, 0.95);
         ``hi / lo`` caps how thin a feature can get).
 
-    laplacian : {"auto", "directed", "symmetric"}
+    laplacian : {"auto", "directed", "symmetric", "balanced"}
         ``"directed"``: one weight per directed edge, the Laplacian need not be symmetric
         (paper, Sec. 3.3).  ``"symmetric"``: the weights of an edge's two directions are
-        averaged.  ``"auto"`` (default) is directed, except for the groups whose boundary
-        conditions are kept by a translation (o, o/hexagon, xx, **, *x): there a directed
-        Laplacian has no harmonic solution with the group's fixed lattice (the random
-        walk drifts), the pinned gauge vertex absorbs the defect, and the tile can fold;
-        with symmetric weights the pinned equation holds by itself and the tile is always
-        valid (Gortler, Gotsman & Thurston 2006).
+        averaged.  ``"balanced"``: directed weights ``w = S + |c| + c`` with ``S`` the
+        symmetric weights of ``theta`` and ``c = C @ potential`` the co-boundary of a
+        potential on the faces (:func:`circulation_matrix`; ``|c|`` smoothed).  ``"auto"``
+        (default) is directed, except for the groups whose boundary conditions are kept
+        by a translation (o, o/hexagon, xx, **, *x): there a directed Laplacian has no
+        harmonic solution with the group's fixed lattice unless the random walk has no
+        drift (the pinned gauge vertex absorbs the defect and the tile can fold), and
+        "auto" is "balanced".  Balanced weights are exactly the positive directed weights
+        whose in-weight equals the out-weight at every vertex (``c`` a circulation) with
+        no drift (``c`` without flux around the lattice, i.e. a co-boundary): the
+        stationary walk is uniform, the drift is ``sum_ij c_ij k_ij = 0``, so the glued
+        harmonic equations, the pinned vertex's included, all hold: every tile is valid.
+        Conversely, for any valid tile and positive barycentric weights ``P`` of it, the
+        stationary ``pi_i P_ij`` are balanced and drift-free and reproduce the tile:
+        every valid tile is reached (up to the range of ``S``), which the symmetric
+        weights do not do.
+    potential : torch.nn.Parameter (F,) float64 or None
+        For ``"balanced"``: one value per face, zero at start; ``None`` otherwise.
 
     Calling ``emb(theta=None)`` returns (n,2) float64 positions in the group's canonical
     frame (or (B,n,2) for ``theta`` of shape (B,E)), on ``theta``'s device.  The solve
@@ -718,28 +866,44 @@ class OrbifoldTutte(torch.nn.Module):
                              "group.linear (V @ A.T; the embedding is affine-covariant)")
         weight_range_bounds(weight_range)  # validates
         self.weight_range = tuple(float(x) for x in weight_range)
-        if laplacian not in ("auto", "directed", "symmetric"):
-            raise ValueError("laplacian must be 'auto', 'directed' or 'symmetric', "
-                             f"got {laplacian!r}")
+        if laplacian not in ("auto", "directed", "symmetric", "balanced"):
+            raise ValueError("laplacian must be 'auto', 'directed', 'symmetric' or "
+                             f"'balanced', got {laplacian!r}")
         if mesh.group != group.name:
             raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
                              f"{group.name!r}")
         self.mesh, self.group = mesh, group
         self.system = tutte_system(mesh, group)
         if laplacian == "auto":
-            laplacian = "symmetric" if len(self.system.roles.gauge) else "directed"
+            laplacian = "balanced" if len(self.system.roles.gauge) else "directed"
         self.laplacian = laplacian
         self.theta = torch.nn.Parameter(torch.zeros(mesh.n_edges, dtype=torch.float64))
+        if laplacian == "balanced":
+            C = circulation_matrix(mesh, group).tocoo()
+            self._circulation = (torch.as_tensor(C.row, dtype=torch.int64),
+                                 torch.as_tensor(C.col, dtype=torch.int64),
+                                 torch.as_tensor(C.data, dtype=torch.float64))
+            self.potential = torch.nn.Parameter(
+                torch.zeros(len(mesh.faces), dtype=torch.float64))
+        else:
+            self.register_parameter("potential", None)
 
     @property
     def n_edges(self) -> int:
         return self.mesh.n_edges
 
     def weights(self, theta: torch.Tensor | None = None) -> torch.Tensor:
-        """Weights (E,) or (B,E) actually used in the Laplacian for ``theta``."""
+        """Weights (E,) or (B,E) actually used in the Laplacian for ``theta`` (and, for
+        ``"balanced"``, the module's ``potential``)."""
         w = weights_from_theta(self.theta if theta is None else theta, self.weight_range)
-        if self.laplacian == "symmetric":
+        if self.laplacian in ("symmetric", "balanced"):
             w = 0.5 * (w + w[..., torch.from_numpy(self.system.reverse).to(w.device)])
+        if self.laplacian == "balanced":
+            row, col, val = (t.to(w.device) for t in self._circulation)
+            phi = self.potential.to(device=w.device, dtype=torch.float64)
+            c = torch.zeros(self.n_edges, dtype=torch.float64, device=w.device).index_add(
+                0, row, val * phi[col])
+            w = w + (torch.sqrt(c * c + SMOOTH_ABS ** 2) - SMOOTH_ABS) + c
         return w
 
     def forward(self, theta: torch.Tensor | None = None) -> torch.Tensor:

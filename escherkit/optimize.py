@@ -34,7 +34,7 @@ import torch
 
 from .atomic import atomic_torch_save, atomic_write_text
 from .checks import TileReport, check_tile, tile_copies
-from .embedding import WEIGHT_RANGE, OrbifoldTutte, weight_range_bounds
+from .embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
 from .groups import get_group
 from .groups import isometry as iso
 from .lattice import lattice_matrix, n_lattice_params
@@ -341,7 +341,7 @@ class TileOptimizer:
         lr_theta = cfg.lr_texture if cfg.equal_learning_rates else cfg.lr_theta
         groups = [{"params": [self.texture_logits], "lr": cfg.lr_texture}]
         if cfg.optimize_geometry:
-            groups += [{"params": [self.embedding.theta], "lr": lr_theta},
+            groups += [{"params": list(self.embedding.parameters()), "lr": lr_theta},
                        {"params": [self.phi], "lr": cfg.lr_phi}]
             if self.lattice_active:
                 groups.append({"params": [self.lattice_params], "lr": cfg.lr_lattice})
@@ -508,10 +508,10 @@ class TileOptimizer:
             diag["outline"] = float(d.detach())
         loss = torch.stack([x.float() for x in losses]).sum()
         loss.backward()
-        try:
-            self.optimizer.step()
+        try:  # a step that would squeeze a triangle below float64's reach is shortened
+            safe_step(self.embedding, self.optimizer.step)
         except KeyboardInterrupt:  # finish the update so the state stays consistent
-            self.optimizer.step()
+            safe_step(self.embedding, self.optimizer.step)
             raise
         self.step_count += 1
         row = {"step": self.step_count, "loss": float(loss.detach()), "textured": int(textured),
@@ -525,6 +525,7 @@ class TileOptimizer:
         state = {
             "step": self.step_count,
             "theta": self.embedding.theta.detach().clone(),
+            **_potential(self.embedding),
             "phi": self.phi.detach().clone(),
             "lattice": self.lattice_params.detach().clone(),
             "texture_logits": self.texture_logits.detach().cpu().clone(),
@@ -541,6 +542,8 @@ class TileOptimizer:
     def load_state_dict(self, state: dict) -> None:
         with torch.no_grad():
             self.embedding.theta.copy_(state["theta"])
+            if self.embedding.potential is not None and "potential" in state:
+                self.embedding.potential.copy_(state["potential"])
             self.phi.copy_(state["phi"])
             if "lattice" in state:  # (absent in runs saved before the lattice existed)
                 self.lattice_params.copy_(state["lattice"])
@@ -582,6 +585,13 @@ class OptimizeResult:
     report: TileReport
     run_dir: Path | None
     config: OptimizeConfig | None = None
+    potential: np.ndarray | None = None  # per face, for the balanced Laplacian
+
+
+def _potential(embedding) -> dict:
+    """``{"potential": ...}`` for an embedding with a balanced Laplacian, else ``{}``."""
+    p = embedding.potential
+    return {} if p is None else {"potential": p.detach().clone()}
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
@@ -615,6 +625,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     mark_incomplete(run_dir, f"saving the results of step {opt.step_count}")
     atomic_write_text(run_dir / "config.json", config_json(opt.config.to_dict()))
     atomic_torch_save({"theta": opt.embedding.theta.detach().clone(),
+                        **_potential(opt.embedding),
                         "phi": opt.phi.detach().clone(),
                         "lattice": opt.lattice_params.detach().clone(),
                         "texture_logits": opt.texture_logits.detach().cpu().clone()},
@@ -638,7 +649,8 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
     mark_complete(run_dir)
     return OptimizeResult(opt.mesh, group, V, phi, opt.embedding.theta.detach().numpy(),
-                          tex, list(opt.history), report, run_dir, opt.config)
+                          tex, list(opt.history), report, run_dir, opt.config,
+                          _potential(opt.embedding).get("potential"))
 
 
 def tile_picture(opt: TileOptimizer, size: int = 512) -> np.ndarray:
@@ -709,7 +721,8 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
     group = opt.deformed_group()
     return OptimizeResult(opt.mesh, group, V, float(opt.phi.detach()),
                           opt.embedding.theta.detach().numpy(), tex, list(opt.history),
-                          check_tile(opt.mesh, group, V), None, opt.config)
+                          check_tile(opt.mesh, group, V), None, opt.config,
+                          _potential(opt.embedding).get("potential"))
 
 
 def load_checkpoint(path) -> dict:

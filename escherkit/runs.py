@@ -55,6 +55,8 @@ class Run:
     run_dir : Path
     history : list of dict
         ``history.csv``, one row per step (numbers as floats).
+    potential : (F,) float64 ndarray or None
+        The face potential of the balanced Laplacian (translation groups), else None.
     report : TileReport
         :func:`escherkit.check_tile` of the saved tile (computed when first asked for).
     """
@@ -70,6 +72,7 @@ class Run:
     result: dict
     run_dir: Path
     history: list = field(default_factory=list)
+    potential: np.ndarray | None = None
 
     @cached_property
     def report(self):
@@ -170,6 +173,14 @@ def load_run(run_dir) -> Run:
                          f"{len(V)} vertices, {len(F)} faces")
     emb = OrbifoldTutte(mesh, base, laplacian=config.laplacian,
                         weight_range=config.weight_range)
+    potential = params.get("potential")
+    if emb.potential is not None and potential is not None:
+        if not isinstance(potential, torch.Tensor) or potential.shape != emb.potential.shape:
+            raise ValueError(f"{run_dir / 'params.pt'}: expected a potential of shape "
+                             f"{tuple(emb.potential.shape)} for the config's mesh, got "
+                             f"{tuple(getattr(potential, 'shape', ()))}")
+        with torch.no_grad():
+            emb.potential.copy_(potential.to(torch.float64))
     with torch.no_grad():
         again = emb(theta).numpy() @ group.linear.T
     scale = float(np.max(np.abs(again))) + 1.0
@@ -180,7 +191,8 @@ def load_run(run_dir) -> Run:
     texture = (0.05 + 0.9 * torch.sigmoid(params["texture_logits"].float())).numpy()
     return Run(mesh=mesh, V=V, group=group, phi=float(params["phi"]), texture=texture,
                config=config, theta=theta.numpy(), lattice=group.linear.copy(), result=result,
-               run_dir=run_dir, history=read_history(run_dir / "history.csv"))
+               run_dir=run_dir, history=read_history(run_dir / "history.csv"),
+               potential=None if emb.potential is None else emb.potential.detach().numpy())
 
 
 def read_history(path) -> list[dict]:
