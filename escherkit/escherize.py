@@ -457,7 +457,8 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
     starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
                            cfg.refine_corners, cfg.starts, cfg.match_vertices)
     lo, hi = cfg.weight_range
-    symmetric = emb.laplacian == "symmetric"
+    # balanced (translation groups) with a zero face potential is the symmetric Laplacian
+    symmetric = emb.laplacian in ("symmetric", "balanced")
     reverse = torch.from_numpy(system.reverse)
     loop = torch.from_numpy(space.loop)
     W = torch.from_numpy(resample_closed(target, cfg.n_samples))

@@ -271,7 +271,7 @@ def test_wider_weight_range_gives_valid_and_thinner_tiles():
 
 def test_reproducing_theta_in_a_wider_range():
     """The inverse direction accepts the range: theta found for the wide range reproduces
-    a tile whose weight spread the paper's range cannot hold."""
+    a tile made with weights spread beyond the paper's range."""
     from escherkit.inverse import reproducing_theta
 
     g = ek.get_group("442")
@@ -279,9 +279,10 @@ def test_reproducing_theta_in_a_wider_range():
     rng = (0.001, 0.999)
     emb = ek.OrbifoldTutte(mesh, g, laplacian="directed", weight_range=rng)
     with torch.no_grad():
-        V = emb(2.0 * ek.random_theta(mesh, 1.0, seed=0)).numpy()
-    with pytest.raises(ValueError, match=r"beyond \[0.05, 0.95\]"):
-        reproducing_theta(emb.system, V)
+        th = 2.0 * ek.random_theta(mesh, 1.0, seed=0)
+        V = emb(th).numpy()
+        w = emb.weights(th).numpy()
+    assert w.max() / w.min() > 19  # beyond what (0.05, 0.95) can write edge by edge
     theta = reproducing_theta(emb.system, V, weight_range=rng)
     with torch.no_grad():
         again = emb(torch.from_numpy(theta)).numpy()

@@ -71,7 +71,8 @@ def test_crafted_checkpoint_is_refused_not_run(run, tmp_path, capsys):
     with pytest.raises(RunFolderError, match="refusing to load the checkpoint"):
         optimize(small(steps=3), out_dir=run, resume=True, progress=False)
     assert not pwned.exists()
-    rc = main(["escherize", "--target", "fish", "--group", "442", "--out", str(run),
+    rc = main(["escherize", "--method", "render", "--target", "fish", "--group", "442",
+               "--out", str(run),
                "--resume", "--steps", "3", "--mesh-resolution", "5", "--resolution", "24",
                "--batch-size", "1", "--texture-size", "8", "--seed", "1"])
     err = capsys.readouterr().err
@@ -113,7 +114,8 @@ def test_corrupt_checkpoints_are_clear_errors(run, capsys):
         assert "checkpoint" in str(info.value), what
         assert not (run / LOCK).exists(), what  # the lock is released on errors
     (run / "checkpoint.pt").write_bytes(original[:1000])
-    rc = main(["escherize", "--target", "fish", "--group", "442", "--out", str(run),
+    rc = main(["escherize", "--method", "render", "--target", "fish", "--group", "442",
+               "--out", str(run),
                "--resume", "--steps", "3", "--mesh-resolution", "5", "--resolution", "24",
                "--batch-size", "1", "--texture-size", "8", "--seed", "1"])
     err = capsys.readouterr().err
