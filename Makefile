@@ -58,6 +58,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_tiling.py
 	$(PY) benchmarks/bench_step.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_escherize.py
+	$(PY) benchmarks/stress_validity.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build dist

@@ -570,7 +570,7 @@ def _is_picture(target) -> bool:
 
 
 def fit_optimizer(fit: FitResult, target=None, texture_steps: int = 0, render_size: int = 128,
-                  texture_size: int = 128, grey: float = 0.35, seed: int = 0):
+                  texture_size: int = 128, grey: float = 0.9, seed: int = 0):
     """A :class:`~escherkit.TileOptimizer` holding the fitted tile (theta, lattice, phi).
 
     For a picture target (a PNG or a shipped name) the texture is then fitted for
