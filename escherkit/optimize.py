@@ -18,12 +18,15 @@ exactly (the same numbers as an uninterrupted run with the same seed).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
 import json
 import math
 import os
+import signal
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -311,6 +314,24 @@ def symmetry_maps(group) -> np.ndarray:
     return np.stack(keep)
 
 
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Hold SIGINT (Ctrl-C) back while the block runs and deliver it after it to the handler
+    that was there (by default: KeyboardInterrupt).  Main thread only; elsewhere signals do
+    not reach Python code anyway."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: hit.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if hit:
+        signal.raise_signal(signal.SIGINT)
+
+
 class TileOptimizer:
     """The state of one run: embedding, rotation, texture, Adam, random generator.
 
@@ -480,8 +501,21 @@ class TileOptimizer:
     # ------------------------------------------------------------------- step
     def step(self) -> dict:
         """One optimisation step; returns its row of the history."""
-        cfg = self.config
         t0 = time.perf_counter()
+        # random states at the start of the step: an interrupt before the update puts them
+        # back, so a checkpoint saved then resumes exactly (the step is simply redone)
+        states = self._random_states()
+        try:
+            loss, textured, diag = self._loss_and_gradients()
+        except KeyboardInterrupt:
+            self._set_random_states(states)
+            self.optimizer.zero_grad(set_to_none=True)
+            raise
+        return self._finish_step(loss, textured, diag, t0)
+
+    def _loss_and_gradients(self):
+        """Render, score and backpropagate one step (no update yet)."""
+        cfg = self.config
         self.optimizer.zero_grad(set_to_none=True)
         V = self.vertices().to(self.device)
         textured = bool(torch.rand((), generator=self.generator) >= cfg.texture_drop)
@@ -508,16 +542,30 @@ class TileOptimizer:
             diag["outline"] = float(d.detach())
         loss = torch.stack([x.float() for x in losses]).sum()
         loss.backward()
-        try:  # a step that would squeeze a triangle below float64's reach is shortened
+        return loss, textured, diag
+
+    def _random_states(self) -> list:
+        gens = [self.generator] + [g.generator for g in self.guidances if isinstance(
+            getattr(g, "generator", None), torch.Generator)]
+        return [(g, g.get_state()) for g in gens]
+
+    @staticmethod
+    def _set_random_states(states) -> None:
+        for g, st in states:
+            g.set_state(st)
+
+    def _finish_step(self, loss, textured, diag, t0) -> dict:
+        # the update runs to its end with Ctrl-C held back (a half-applied Adam step could
+        # not be resumed exactly); the interrupt is raised right after it
+        with _interrupts_deferred():
+            # a step that would squeeze a triangle below float64's reach is shortened
             safe_step(self.embedding, self.optimizer.step)
-        except KeyboardInterrupt:  # finish the update so the state stays consistent
-            safe_step(self.embedding, self.optimizer.step)
-            raise
-        self.step_count += 1
-        row = {"step": self.step_count, "loss": float(loss.detach()), "textured": int(textured),
-               "phi": float(self.phi.detach()), "seconds": time.perf_counter() - t0}
-        row.update({k: float(v) for k, v in diag.items() if isinstance(v, (int, float))})
-        self.history.append(row)
+            self.step_count += 1
+            row = {"step": self.step_count, "loss": float(loss.detach()),
+                   "textured": int(textured), "phi": float(self.phi.detach()),
+                   "seconds": time.perf_counter() - t0}
+            row.update({k: float(v) for k, v in diag.items() if isinstance(v, (int, float))})
+            self.history.append(row)
         return row
 
     # ------------------------------------------------------------ checkpoints

@@ -72,6 +72,53 @@ def test_resume_continues_exactly(tmp_path):
     assert resumed.phi == straight.phi
 
 
+def test_interrupt_inside_a_step_resumes_exactly(tmp_path):
+    """Ctrl-C in the middle of a step (here: inside the guidance, after the step's random
+    draws) saves the state before that step, so the resumed run is the uninterrupted one."""
+    from escherkit.optimize import make_guidance
+
+    cfg = small(steps=6)
+    straight = optimize(cfg, progress=False)
+    class Flaky:  # the run's own guidance, interrupted at its 4th call
+        def __init__(self):
+            self.inner, self.calls = make_guidance(cfg.guidance), 0
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def __call__(self, images, alpha=None):
+            self.calls += 1
+            if self.calls == 4:  # step 4, after its texture/background draws
+                raise KeyboardInterrupt
+            return self.inner(images, alpha)
+
+    with pytest.raises(KeyboardInterrupt):
+        optimize(cfg, guidance=Flaky(), out_dir=tmp_path / "b", progress=False)
+    resumed = optimize(cfg, out_dir=tmp_path / "b", resume=True, progress=False)
+    assert [r["loss"] for r in resumed.history] == [r["loss"] for r in straight.history]
+    np.testing.assert_array_equal(resumed.theta, straight.theta)
+
+
+def test_ctrl_c_during_the_update_is_held_until_it_ends():
+    """A SIGINT that arrives while Adam updates the parameters is delivered after the
+    update: the step is complete (counted, in the history) when KeyboardInterrupt comes."""
+    import signal
+
+    opt = TileOptimizer(small())
+    real_step = opt.optimizer.step
+
+    def step_with_a_signal(*a, **kw):
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C in the middle of the update
+        return real_step(*a, **kw)
+
+    opt.optimizer.step = step_with_a_signal
+    before = opt.embedding.theta.detach().clone()
+    with pytest.raises(KeyboardInterrupt):
+        opt.step()
+    assert opt.step_count == 1 and len(opt.history) == 1
+    assert not torch.equal(before, opt.embedding.theta.detach())
+
+
 def test_resume_refuses_a_different_config(tmp_path):
     optimize(small(steps=2), out_dir=tmp_path / "r", progress=False)
     with pytest.raises(ValueError, match="lr_theta: saved 0.1, given 0.5"):
