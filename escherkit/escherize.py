@@ -39,7 +39,7 @@ import scipy.sparse as sp
 import torch
 
 from .checks import check_tile
-from .embedding import solve_tutte, tutte_system
+from .embedding import tutte_system
 from .groups import get_group, group_names
 from .lattice import lattice_kind, lattice_matrix
 from .mesh import make_mesh
@@ -426,13 +426,6 @@ def single_thread():
         torch.set_num_threads(threads)
 
 
-def _weights(theta, lo, hi, symmetric, reverse):
-    w = lo + (hi - lo) * torch.sigmoid(theta)
-    if symmetric:
-        w = 0.5 * (w + w[reverse])
-    return w
-
-
 def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
     """The best tile of ``group`` for the target outline (m,2) (see the module docs)."""
     with single_thread():
@@ -450,22 +443,20 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
                          f"expected one of {', '.join(shape_groups())}")
     target = as_outline(target, "target")
     mesh = make_mesh(g, cfg.resolution_for(g))
-    emb = OrbifoldTutte(mesh, g)
-    system = emb.system
+    # the embedding's own weights in the fit's range (for translation groups the balanced
+    # Laplacian, whose face potential stays zero here: the symmetric weights)
+    emb = OrbifoldTutte(mesh, g, weight_range=cfg.weight_range)
+    emb.requires_grad_(False)
     kind = lattice_kind(g) if cfg.lattice else "none"
     space = boundary_space(mesh, g)
     starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
                            cfg.refine_corners, cfg.starts, cfg.match_vertices)
-    lo, hi = cfg.weight_range
-    # balanced (translation groups) with a zero face potential is the symmetric Laplacian
-    symmetric = emb.laplacian in ("symmetric", "balanced")
-    reverse = torch.from_numpy(system.reverse)
     loop = torch.from_numpy(space.loop)
     W = torch.from_numpy(resample_closed(target, cfg.n_samples))
     W = W - W.mean(0)
     n_lat = {"similarity": 2, "stretch": 1}.get(lattice_kind(g), 0)
     def solve(theta):
-        return solve_tutte(system, _weights(theta, lo, hi, symmetric, reverse))
+        return emb(theta)
 
     runs = []
     for s in starts:
