@@ -55,17 +55,22 @@ def test_loss_decreases_on_the_image_target():
     assert res.report.ok
 
 
-def test_resume_continues_exactly(tmp_path):
-    cfg = small(steps=6)
-    straight = optimize(cfg, out_dir=tmp_path / "a", progress=False)
+def interrupted_and_resumed(cfg, run_dir, at_step=3):
+    """The run of ``cfg`` stopped by Ctrl-C after step ``at_step``, then resumed."""
 
     def interrupt(opt, row):
-        if opt.step_count == 3:
+        if opt.step_count == at_step:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        optimize(cfg, out_dir=tmp_path / "b", callback=interrupt, progress=False)
-    resumed = optimize(cfg, out_dir=tmp_path / "b", resume=True, progress=False)
+        optimize(cfg, out_dir=run_dir, callback=interrupt, progress=False)
+    return optimize(cfg, out_dir=run_dir, resume=True, progress=False)
+
+
+def test_resume_continues_exactly(tmp_path):
+    cfg = small(steps=6)
+    straight = optimize(cfg, out_dir=tmp_path / "a", progress=False)
+    resumed = interrupted_and_resumed(cfg, tmp_path / "b")
     assert [r["loss"] for r in resumed.history] == [r["loss"] for r in straight.history]
     np.testing.assert_array_equal(resumed.theta, straight.theta)
     np.testing.assert_array_equal(resumed.texture, straight.texture)
@@ -190,14 +195,7 @@ def test_lattice_is_a_parameter_with_a_gradient():
 def test_resume_continues_exactly_with_lattice(tmp_path):
     cfg = small(group="2222", steps=6, lattice=True, lr_lattice=0.05)
     straight = optimize(cfg, progress=False)
-
-    def interrupt(opt, row):
-        if opt.step_count == 3:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        optimize(cfg, out_dir=tmp_path / "b", callback=interrupt, progress=False)
-    resumed = optimize(cfg, out_dir=tmp_path / "b", resume=True, progress=False)
+    resumed = interrupted_and_resumed(cfg, tmp_path / "b")
     assert [r["loss"] for r in resumed.history] == [r["loss"] for r in straight.history]
     np.testing.assert_array_equal(resumed.V, straight.V)
     np.testing.assert_array_equal(resumed.group.linear, straight.group.linear)
