@@ -179,6 +179,8 @@ def safe_step(embedding, step, max_halvings: int = 10) -> float:
     params = list(embedding.parameters())
     before = [p.detach().clone() for p in params]
     step()
+    if all(torch.equal(p, b) for p, b in zip(params, before)):
+        return 1.0  # the tile did not move (e.g. texture-only steps): no solve needed
     frac = 1.0
     for k in range(max_halvings + 1):
         if tile_representable(embedding):

@@ -39,9 +39,9 @@ import scipy.sparse as sp
 import torch
 
 from .checks import check_tile
-from .embedding import tutte_system
+from .embedding import tutte_system, weight_range_bounds
 from .groups import get_group, group_names
-from .lattice import lattice_kind, lattice_matrix
+from .lattice import lattice_kind, lattice_matrix, n_lattice_params
 from .mesh import make_mesh
 from .outline import as_outline, procrustes_distance, procrustes_loss, resample_closed
 
@@ -95,11 +95,8 @@ class FitConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {v!r}")
-        lo, hi = (float(x) for x in self.weight_range)
-        if not 0.0 < lo < hi:
-            raise ValueError(f"weight_range must be (lo, hi) with 0 < lo < hi, got "
-                             f"{self.weight_range!r}")
-        self.weight_range = (lo, hi)
+        weight_range_bounds(self.weight_range)  # raises unless 0 < lo < hi, finite
+        self.weight_range = tuple(float(x) for x in self.weight_range)
 
     def resolution_for(self, group) -> int:
         """Mesh resolution: ``mesh_resolution``, or the one whose boundary loop has about
@@ -165,6 +162,11 @@ class BoundarySpace:
     N: np.ndarray
     corner_pos: np.ndarray   # (c,) index of each polygon corner in the loop
     rest_param: np.ndarray   # (b,) arc-length fraction of each loop vertex at rest
+    Px0: np.ndarray = None   # x0 with the free directions projected out (set once)
+
+    def __post_init__(self):
+        if self.Px0 is None:
+            self.Px0 = self.project_out(self.x0)
 
     def project_out(self, v: np.ndarray) -> np.ndarray:
         """Component of v (2b, ...) orthogonal to the free directions N."""
@@ -174,7 +176,7 @@ class BoundarySpace:
 def boundary_space(mesh, group) -> BoundarySpace:
     """The affine space of boundaries that satisfy ``group``'s boundary conditions."""
     group = get_group(group)
-    s = tutte_system(mesh, group.base)
+    s = tutte_system(mesh, group)
     A0 = sp.csc_matrix((s.const, s.rows, s.indptr), shape=(2 * s.n,) * 2).tocsr()
     C = A0[s.constraint_rows]
     loop = mesh.boundary_loop
@@ -273,7 +275,7 @@ def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None):
     along a free direction of the boundary scores badly), else the relative residual."""
     G = _design(kind, w, R)
     PG = space.project_out(G)
-    Px0 = space.project_out(space.x0)
+    Px0 = space.Px0
     q = np.linalg.lstsq(PG, Px0, rcond=None)[0]
     Gq = G @ q
     r = Px0 - PG @ q
@@ -454,7 +456,7 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
     loop = torch.from_numpy(space.loop)
     W = torch.from_numpy(resample_closed(target, cfg.n_samples))
     W = W - W.mean(0)
-    n_lat = {"similarity": 2, "stretch": 1}.get(lattice_kind(g), 0)
+    n_lat = n_lattice_params(g)
     def solve(theta):
         return emb(theta)
 

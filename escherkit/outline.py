@@ -15,7 +15,6 @@ same shape, at most 1.
 
 from __future__ import annotations
 
-import math
 import warnings
 from pathlib import Path
 
@@ -299,8 +298,3 @@ def load_outline(target) -> np.ndarray:
     raise ValueError(f"target {str(path)!r}: expected a .png, .svg or polygon .txt file, got "
                      f"{suffix or 'no suffix'!r}")
 
-
-def outline_spread(P) -> float:
-    """Root mean square distance of the points of ``P`` from their mean."""
-    P = np.asarray(P, dtype=np.float64)
-    return math.sqrt(float(((P - P.mean(0)) ** 2).sum(1).mean()))

@@ -147,11 +147,14 @@ def config_json(config_dict: dict) -> str:
     return json.dumps({"format": RUN_FORMAT, **config_dict}, indent=2)
 
 
+#: Files every finished run folder holds.
+RUN_FILES = ("config.json", "params.pt", "mesh.obj", "result.json")
+
+
 def is_finished(run_dir) -> bool:
     """True when ``run_dir`` holds the results of a run that finished saving them."""
     run = Path(run_dir)
-    return ((run / "result.json").is_file() and (run / "params.pt").is_file()
-            and not (run / INCOMPLETE).exists())
+    return all((run / f).is_file() for f in RUN_FILES) and not (run / INCOMPLETE).exists()
 
 
 def mark_incomplete(run_dir, why: str) -> None:

@@ -21,9 +21,7 @@ import torch
 
 from .groups import GroupSpec, get_group
 from .mesh import TileMesh, make_mesh
-
-#: Files every finished run folder holds.
-RUN_FILES = ("config.json", "params.pt", "mesh.obj", "result.json")
+from .runfolder import RUN_FILES
 
 
 @dataclass(eq=False)

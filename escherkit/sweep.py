@@ -537,7 +537,8 @@ def _write_results(root: Path, state: _State):
 
     rows = []
     for r, m in zip(state.runs, state.metrics):
-        cfg = OptimizeConfig.from_dict(r["config"])
+        # (a target file moved since the run must not stop the table from being written)
+        cfg = OptimizeConfig.from_dict(r["config"], check_files=False)
         rows.append({**r["labels"], **_flat(cfg), "status": r["status"], "error": r["error"],
                      "run_dir": str(root / r["name"]), "seconds": r["seconds"],
                      "reused": r["reused"], **(m or {})})

@@ -241,10 +241,6 @@ class PeriodicColouring:
         return n2 * a + n1
 
 
-def _linear_parts(group: GroupSpec) -> np.ndarray:
-    return np.asarray(group.cell_isometries, dtype=np.float64)[:, :, :2]
-
-
 def _identify(group: GroupSpec, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Copies ``maps`` (K, 2, 3) as group elements ``T(n @ lattice) o c_i``: (i (K,), n (K, 2)).
 

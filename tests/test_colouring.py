@@ -130,8 +130,13 @@ def test_colouring_is_deterministic_and_independent_of_the_window():
 def test_other_schemes():
     g, m, V = random_tile("632")
     maps = ek.tile_copies(g, V, rings=1)
-    assert np.array_equal(ek.colour_copies(g, V, maps, "orientation"),
-                          T.orientation_classes(maps))
+    labels = ek.colour_copies(g, V, maps, "orientation")
+    # one label per linear part: copies a translation apart share it, the others differ
+    for i in range(len(maps)):
+        for j in range(len(maps)):
+            same = np.allclose(maps[i][:, :2], maps[j][:, :2], atol=1e-9)
+            assert (labels[i] == labels[j]) == same
+    assert len(set(labels.tolist())) == 6  # 632: six rotations
     assert np.array_equal(ek.colour_copies(g, V, maps, "none"), np.zeros(len(maps)))
 
 
@@ -184,9 +189,7 @@ def test_tiling_picture_default_is_proper():
 
 @pytest.mark.parametrize("name", ["o", "2222", "xx", "*x", "22*"])
 def test_proper_colouring_of_a_deformed_tiling(name):
-    """A stretched lattice (``group.deformed``, where available): still proper."""
-    if not hasattr(ek.GroupSpec, "deformed"):
-        pytest.skip("GroupSpec.deformed is not in this checkout")
+    """A stretched lattice (``group.deformed``): still proper."""
     import torch
 
     A = np.diag([1.4, 1 / 1.4])  # a stretch along the mirror / glide axes keeps these groups

@@ -84,8 +84,9 @@ def test_fit_is_valid_better_than_the_rest_tile_and_reports_its_distance():
     assert r.valid and ek.check_tile(r.mesh, r.deformed_group, r.tile).ok
     rest = procrustes_distance(r.mesh.vertices[r.mesh.boundary_loop], target)
     assert r.distance < 0.5 * rest
+    # the distance reported is that of the tile returned, measured at a finer sampling
     assert r.distance == pytest.approx(
-        procrustes_distance(r.tile[r.mesh.boundary_loop], target), abs=1e-12)
+        procrustes_distance(r.tile[r.mesh.boundary_loop], target, n=480), abs=2e-3)
     assert r.distance <= r.start_distance + 1e-9 or r.distance < 0.05
 
 

@@ -33,10 +33,14 @@ def _png_header(width: int, height: int) -> bytes:
 
 
 def _quick(fn, seconds=2.0):
-    """Run ``fn`` (which must raise) and check that it failed fast."""
+    """Run ``fn`` (which must raise) and check that it failed fast: the time is checked
+    while its exception passes (a slow refusal turns into an AssertionError)."""
     t = time.perf_counter()
-    fn()
-    assert time.perf_counter() - t < seconds
+    try:
+        fn()
+    finally:
+        elapsed = time.perf_counter() - t
+        assert elapsed < seconds, f"took {elapsed:.2f} s, expected under {seconds} s"
 
 
 # ----------------------------------------------------------------------------- item 5

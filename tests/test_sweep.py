@@ -111,7 +111,7 @@ def test_expand_grid_order_labels_and_errors(tmp_path):
 def test_default_resources_ask_a_gpu_for_cuda_runs():
     assert sw._resources(ek.OptimizeConfig(device="cuda"), None) == {"num_cpus": 1,
                                                                       "num_gpus": 1}
-    assert sw._resources(ek.OptimizeConfig(), None) == {"num_cpus": 1}
+    assert sw._resources(ek.OptimizeConfig(device="cpu"), None) == {"num_cpus": 1}
     assert sw._resources(ek.OptimizeConfig(), lambda c: {"num_cpus": 2}) == {"num_cpus": 2}
 
 
