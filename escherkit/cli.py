@@ -248,7 +248,7 @@ def _escherize(args) -> int:
     from .escherize import FitConfig, escherize_groups, save_fit, shape_groups
     from .groups import get_group
     from .outline import load_outline
-    from .runfolder import RunLock, read_config_dict
+    from .runfolder import refuse_existing_run
 
     t0 = time.perf_counter()
     try:
@@ -259,12 +259,7 @@ def _escherize(args) -> int:
         else:
             groups = [get_group(args.group).name]
         out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise NotADirectoryError(f"--out: expected a folder, got the file {out}")
-        if (out / "result.json").exists() and not args.overwrite:
-            raise FileExistsError(f"{out} holds a run already; add --overwrite to replace it, "
-                                  "or choose another --out")
-        read_config_dict(out)  # a config.json that escherkit did not write is refused
+        refuse_existing_run(out, args.overwrite)  # before the fit's seconds, not after
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             target = load_outline(args.target)
@@ -283,12 +278,10 @@ def _escherize(args) -> int:
         print(f"escherize {args.target}: {len(target)}-point outline, groups "
               f"{', '.join(groups)}")
         best, table = escherize_groups(target, groups, config, progress=progress)
-        out.mkdir(parents=True, exist_ok=True)
-        with RunLock(out):  # one writer per folder
-            read_config_dict(out)
-            result = save_fit(best, out, args.target, table, texture_steps=args.texture_steps,
-                              render_size=args.resolution, texture_size=args.texture_size,
-                              extra={"seconds": time.perf_counter() - t0})
+        result = save_fit(best, out, args.target, table, texture_steps=args.texture_steps,
+                          render_size=args.resolution, texture_size=args.texture_size,
+                          extra={"seconds": time.perf_counter() - t0},
+                          overwrite=args.overwrite)
     except (RuntimeError, *BAD_INPUT) as err:
         return _error(err)
     except KeyboardInterrupt:

@@ -604,24 +604,23 @@ class _FlatGuidance:
 
 def save_fit(fit: FitResult, out_dir, target=None, table=None, texture_steps: int = 40,
              render_size: int = 128, texture_size: int = 128, tiling_size: int = 1024,
-             extra: dict | None = None):
+             extra: dict | None = None, overwrite: bool = False):
     """Write ``fit`` as a normal run folder (see :func:`escherkit.optimize`; loadable with
     :func:`escherkit.load_run`), with the fit's numbers and the table of every group
-    tried in result.json."""
-    import json
-
-    from .atomic import atomic_write_text
+    tried in result.json.  Like :func:`escherkit.optimize` it holds the folder's lock,
+    refuses a folder that holds a run unless ``overwrite``, and never overwrites a
+    ``config.json`` that escherkit did not write."""
     from .optimize import save_result
+    from .runfolder import RunLock, refuse_existing_run
 
-    with single_thread():
+    out_dir = Path(out_dir)
+    refuse_existing_run(out_dir, overwrite)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fields = {"procrustes_distance": fit.distance, "group": fit.group,
+              "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
+              "target": None if not isinstance(target, (str, Path)) else str(target),
+              "groups_tried": table or [], **(extra or {})}
+    with RunLock(out_dir), single_thread():
+        refuse_existing_run(out_dir, overwrite)  # again, now that the folder is ours
         opt = fit_optimizer(fit, target, texture_steps, render_size, texture_size)
-        result = save_result(opt, out_dir, tiling_size=tiling_size)
-    path = Path(out_dir) / "result.json"
-    summary = json.loads(path.read_text())
-    summary.update({"procrustes_distance": fit.distance, "group": fit.group,
-                    "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
-                    "target": None if not isinstance(target, (str, Path)) else str(target),
-                    "groups_tried": table or []})
-    summary.update(extra or {})
-    atomic_write_text(path, json.dumps(summary, indent=2))
-    return result
+        return save_result(opt, out_dir, tiling_size=tiling_size, extra=fields)

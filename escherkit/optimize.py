@@ -653,8 +653,10 @@ def _write_history(path: Path, history: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> OptimizeResult:
-    """Write the run's results into ``run_dir`` and return them."""
+def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
+                extra: dict | None = None) -> OptimizeResult:
+    """Write the run's results into ``run_dir`` and return them (``extra``: more entries
+    for result.json)."""
     from .export import save_obj, save_png, save_tiling_svg
     from .tiling import render_tile_image, tiling_image
 
@@ -694,6 +696,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024) -> O
                "flipped": report.flipped, "boundary_residual": report.boundary_residual,
                "overlap": report.overlap, "gap": report.gap,
                "final_loss": opt.history[-1]["loss"] if opt.history else None}
+    summary.update(extra or {})
     atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
     mark_complete(run_dir)
     return OptimizeResult(opt.mesh, group, V, phi, opt.embedding.theta.detach().numpy(),

@@ -55,6 +55,22 @@ class RunExistsError(RunFolderError, FileExistsError):
     """The folder holds a run already, and neither resuming nor overwriting was asked."""
 
 
+def refuse_existing_run(run_dir, overwrite: bool = False) -> None:
+    """Refuse to start a new run in ``run_dir`` when it holds one (a finished run's
+    ``result.json`` or a checkpoint), unless ``overwrite``; a ``config.json`` that
+    escherkit did not write is refused even then (:func:`read_config_dict`)."""
+    run = Path(run_dir)
+    if run.exists() and not run.is_dir():
+        raise NotADirectoryError(f"out_dir: expected a folder, got the file {run}")
+    read_config_dict(run)
+    if not overwrite and ((run / "result.json").exists() or (run / "checkpoint.pt").exists()):
+        raise RunExistsError(
+            f"{run} holds a run already; pass overwrite=True to replace it, or choose "
+            "another out_dir",
+            cli_message=f"{run} holds a run already; add --overwrite to replace it, or "
+                        "choose another --out")
+
+
 # ------------------------------------------------------------------------------ loading
 def load_pt(path, what: str, required=()) -> dict:
     """Read a ``.pt`` file of a run folder without running code from it.

@@ -166,3 +166,27 @@ def test_benchmark_script_runs_on_the_held_out_set(capsys):
     rows = mod.main(["--quick", "--no-baseline"])
     assert len(rows) == 2 and all(r["valid"] for r in rows)
     assert "median procrustes distance" in capsys.readouterr().out
+
+
+def test_save_fit_is_a_run_folder_writer_like_optimize(tmp_path):
+    """save_fit takes the folder's lock, refuses a folder that holds a run unless asked to
+    overwrite, never overwrites a foreign config.json, and leaves no INCOMPLETE marker."""
+    from escherkit.escherize import save_fit
+    from escherkit.runfolder import INCOMPLETE, LOCK, RunFolderError
+
+    r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
+    out = tmp_path / "run"
+    save_fit(r, out, texture_steps=0, table=[{"group": "442"}])
+    result = json.loads((out / "result.json").read_text())
+    assert result["groups_tried"] == [{"group": "442"}] and result["valid"] is True
+    assert not (out / INCOMPLETE).exists() and not (out / LOCK).exists()
+    assert ek.load_run(out).report.ok
+    with pytest.raises(FileExistsError, match="holds a run already"):
+        save_fit(r, out, texture_steps=0)
+    save_fit(r, out, texture_steps=0, overwrite=True)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "config.json").write_text('{"mine": 1}')
+    with pytest.raises(RunFolderError, match="not written by escherkit"):
+        save_fit(r, foreign, texture_steps=0, overwrite=True)
+    assert (foreign / "config.json").read_text() == '{"mine": 1}'
