@@ -303,5 +303,5 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     except shapely.errors.GEOSException:  # only for outlines that are far from valid
         overlap = gap = float("inf")
     return TileReport(flipped, residual, max(overlap, 0.0), max(gap, 0.0), simple,
-                      len(copies), tol, min_area_ratio(mesh, V),
+                      len(copies), tol, float(areas.min() / (group.area / len(areas))),
                       angle_defect(mesh, group, V), float(areas.sum() / group.area))
