@@ -5,6 +5,7 @@ import pytest
 import torch
 from PIL import Image
 
+import escherkit as ek
 from escherkit import load_run, tiling_image
 from escherkit.cli import _config_from, build_parser, main
 
@@ -12,7 +13,8 @@ from escherkit.cli import _config_from, build_parser, main
 def test_groups_lists_all(capsys):
     assert main(["groups"]) == 0
     out = capsys.readouterr().out
-    assert "632" in out and "p6m" in out and len(out.splitlines()) == 19
+    assert "632" in out and "p6m" in out and len(out.splitlines()) == len(ek.group_names())
+    assert len(ek.group_names()) >= 19
 
 
 def test_help_explains_every_option():

@@ -28,9 +28,11 @@ def _rot(a):
     return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
 
 
-def test_shape_groups_are_the_fifteen_that_move():
+def test_shape_groups_are_all_that_move():
     names = shape_groups()
-    assert len(names) == 15 and "2222" in names and "333/hexagon" in names
+    assert len(names) == len(ek.group_names()) - 4 and "2222" in names
+    assert {"333/hexagon", "2222/hexagon", "442/pentagon", "632/pentagon",
+            "xx/hexagon"} <= set(names)
     assert not set(names) & {"*2222", "*333", "*442", "*632"}
 
 

@@ -36,9 +36,29 @@ def test_lattice_kind_matches_what_the_group_allows(group_name):
 
 def test_lattice_kind_table():
     assert {n for n in ek.group_names() if lattice_kind(n) == "similarity"} == {
-        "o", "o/hexagon", "2222"}
+        "o", "o/hexagon", "2222", "2222/hexagon"}
     assert {n for n in ek.group_names() if lattice_kind(n) == "stretch"} == {
-        "xx", "**", "*x", "22x", "22*", "2*22", "*2222"}
+        "xx", "xx/hexagon", "**", "*x", "22x", "22*", "2*22", "*2222"}
+
+
+@pytest.mark.parametrize("name", ek.group_names())
+def test_lattice_kind_is_exactly_the_maps_that_keep_the_group(name):
+    """A kind admits its maps (the group deforms) and no wider family: a shear is refused
+    by a stretch group, an axis stretch by a rigid lattice."""
+    g = ek.get_group(name)
+    kind = lattice_kind(name)
+    shear = np.array([[1.0, 0.4], [0.0, 1.0]])
+    stretch = np.diag([1.5, 1 / 1.5])
+    if kind == "similarity":
+        g.deformed(shear @ stretch)
+    else:
+        with pytest.raises(ValueError, match="does not keep group"):
+            g.deformed(shear)
+    if kind == "stretch":
+        g.deformed(stretch)
+    elif kind == "none":
+        with pytest.raises(ValueError, match="does not keep group"):
+            g.deformed(stretch)
 
 
 @pytest.mark.parametrize("name", ["2222", "22x", "632"])

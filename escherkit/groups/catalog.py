@@ -17,6 +17,25 @@ def _hexagon():
     return [(np.cos(np.pi * k / 3), np.sin(np.pi * k / 3)) for k in range(6)]
 
 
+#: Pentagons (counter-clockwise) with their midpoint corner on the last side, for the
+#: general tiles of 442 (corners 1 and 3 quarter-turn centres) and of 632 (corner 1 a
+#: sixth-turn, corner 3 a third-turn centre); the other corners meet at 360 degrees.
+P4_PENTAGON = np.array([(-(S3 - 1) / 2, (S3 + 1) / 2), (-S3 / 2, 0.5), (0.0, 0.0),
+                        (S3 / 2, 0.5), ((S3 - 1) / 2, (S3 + 1) / 2), (0.0, (S3 + 1) / 2)])
+P6_PENTAGON = np.array([(0.0, 2.0), (-S3, 1.0), (0.0, 0.0), (S3 / 2, 0.5), (S3 / 2, 1.5),
+                        (S3 / 4, 1.75)])
+
+
+def _split_hexagon(hexa: np.ndarray, split) -> np.ndarray:
+    """Corners of the hexagon ``hexa`` with the midpoints of the sides ``split`` added."""
+    out = []
+    for k in range(6):
+        out.append(hexa[k])
+        if k in split:
+            out.append(0.5 * (hexa[k] + hexa[(k + 1) % 6]))
+    return np.array(out)
+
+
 def _build() -> list[GroupSpec]:
     P = SidePairing
     hexa = np.array(_hexagon())
@@ -42,10 +61,29 @@ def _build() -> list[GroupSpec]:
             description="four kinds of half-turn centres",
         ),
         GroupSpec(
+            "2222/hexagon", "p2", _split_hexagon(hexa, (1, 2, 4, 5)),
+            pairings=(P(0, 5, translation(-(hexa[0] + hexa[1]))),
+                      *(P(s, s + 1, rotation(180, 0.5 * (hexa[k] + hexa[(k + 1) % 6])))
+                        for s, k in ((1, 1), (3, 2), (6, 4), (8, 5)))),
+            copies_per_cell=2,
+            description="four kinds of half-turn centres (hexagonal tile: one pair of "
+                        "opposite sides, four sides turned about their midpoints)",
+        ),
+        GroupSpec(
             "442", "p4", SQUARE,
             pairings=(P(3, 2, rotation(90, TL)), P(1, 0, rotation(90, BR))),
             copies_per_cell=4,
             description="quarter-turn centres of two kinds and half-turn centres",
+        ),
+        GroupSpec(
+            "442/pentagon", "p4", P4_PENTAGON,
+            pairings=(P(1, 0, rotation(90, P4_PENTAGON[1])),
+                      P(3, 2, rotation(90, P4_PENTAGON[3])),
+                      P(4, 5, rotation(180, P4_PENTAGON[5]))),
+            copies_per_cell=4,
+            description="quarter-turn centres of two kinds and half-turn centres "
+                        "(pentagonal tile: two pairs about the quarter-turn corners, one "
+                        "side turned about its midpoint)",
         ),
         GroupSpec(
             "333", "p3", [(0, -1), (S3, 0), (0, 1), (-S3, 0)],
@@ -66,10 +104,29 @@ def _build() -> list[GroupSpec]:
             description="sixth-, third- and half-turn centres",
         ),
         GroupSpec(
+            "632/pentagon", "p6", P6_PENTAGON,
+            pairings=(P(1, 0, rotation(60, P6_PENTAGON[1])),
+                      P(3, 2, rotation(120, P6_PENTAGON[3])),
+                      P(4, 5, rotation(180, P6_PENTAGON[5]))),
+            copies_per_cell=6,
+            description="sixth-, third- and half-turn centres (pentagonal tile: a pair "
+                        "about the sixth-turn corner, a pair about the third-turn corner, "
+                        "one side turned about its midpoint)",
+        ),
+        GroupSpec(
             "xx", "pg", SQUARE,
             pairings=(P(3, 1, translation((2, 0))), P(0, 2, glide((0, 0), (0, 1), (0, 2)))),
             copies_per_cell=2,
             description="parallel glide reflections, no mirrors (a Klein bottle)",
+        ),
+        GroupSpec(
+            "xx/hexagon", "pg", hexa,
+            pairings=(P(1, 4, translation(hexa[5] - hexa[1])),
+                      P(2, 3, glide((0, 0), (0, 1), hexa[3] + hexa[2] * (1, -1))),
+                      P(5, 0, glide((0, 0), (0, 1), hexa[0] - hexa[5] * (-1, 1)))),
+            copies_per_cell=2,
+            description="parallel glide reflections, no mirrors (hexagonal tile: a pair "
+                        "of opposite sides, two pairs of neighbouring sides glided)",
         ),
         GroupSpec(
             "**", "pm", SQUARE,
