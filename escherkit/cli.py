@@ -271,6 +271,10 @@ def _escherize(args) -> int:
                            lattice=not args.fixed_lattice, **kw)
 
         def progress(row):
+            if not row["refined"]:
+                print(f"  {row['group']:12s} start {row['start_distance']:.4f}: not refined "
+                      "(farther than the best starts)", flush=True)
+                return
             print(f"  {row['group']:12s} procrustes distance {row['distance']:.4f}  "
                   f"{'valid' if row['valid'] else 'INVALID'}  {row['seconds']:.1f} s",
                   flush=True)

@@ -61,6 +61,10 @@ class FitConfig:
     ``weight_range``: Laplacian weights ``lo + (hi - lo) sigmoid(theta)``; wider than the
     paper's (0.05, 0.95) so that thin features (ears, tails) are reachable; every tile is
     still valid (positive weights).
+    ``starts``: global starts refined per group, the better half of them simple boundaries
+    when ``simple_starts`` (see :func:`global_starts`).
+    ``refine_groups``: :func:`escherize_groups` refines only this many groups, those whose
+    global starts are closest to the target (0: every group).
     """
 
     boundary_vertices: int = 64
@@ -70,7 +74,9 @@ class FitConfig:
     rotations: int = 12
     refine_corners: int = 6
     match_vertices: int = 0
-    starts: int = 3
+    simple_starts: bool = True
+    refine_groups: int = 6
+    starts: int = 4
     fit_steps: int = 60
     steps: int = 150
     explore_steps: int = 40
@@ -91,7 +97,7 @@ class FitConfig:
             raise ValueError(f"mesh_resolution must be None (from boundary_vertices) or an "
                              f"int >= 3, got {self.mesh_resolution!r}")
         for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
-                     "match_vertices"):
+                     "match_vertices", "refine_groups"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {v!r}")
@@ -268,11 +274,21 @@ def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> 
     return float(_shift_scores(u - u.mean(0), tw).min())
 
 
-def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None):
+def _is_simple(x: np.ndarray) -> bool:
+    """Whether the closed polygon x (b,2) has no self-intersection (a tile can only
+    follow a simple boundary; simplicity is kept by every linear map)."""
+    from shapely.geometry import LinearRing
+
+    return bool(LinearRing(x).is_simple)
+
+
+def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None,
+                 simple: bool = False):
     """Best tileable boundary for target points w (b,2) matched to the loop vertices:
     returns (score, x (b,2), linear part of Q, q).  The score is the procrustes distance
     of the deformed start to the target ``tw`` when given (scale-free: a start blown up
-    along a free direction of the boundary scores badly), else the relative residual."""
+    along a free direction of the boundary scores badly), else the relative residual.
+    ``simple``: a self-intersecting boundary scores infinity (no tile can follow it)."""
     G = _design(kind, w, R)
     PG = space.project_out(G)
     Px0 = space.Px0
@@ -286,6 +302,8 @@ def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None):
         return np.inf, None, None, None
     z = space.N.T @ (Gq - space.x0)
     x = (space.x0 + space.N @ z).reshape(-1, 2)
+    if simple and not _is_simple(x):
+        return np.inf, None, None, None
     if tw is not None:
         return _start_distance(kind, x, L, tw), x, L, q
     return float(r @ r) / spread, x, L, q
@@ -318,9 +336,14 @@ class Start:
 
 def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: int = 32,
                   rotations: int = 12, refine: int = 6, keep: int = 3,
-                  match: int = 0) -> list[Start]:
+                  match: int = 0, simple: bool = True) -> list[Start]:
     """Corner placements along the target, each solved in closed form; the ``keep`` best
-    (refined by coordinate descent on the corners), best first."""
+    (refined by coordinate descent on the corners), best first.
+
+    ``simple``: only boundaries without self-intersection are kept (and corner steps that
+    would make one are refused), unless no placement gives one: a tile follows a simple
+    start closely, while a self-intersecting one, however close to the target, ends far
+    from it."""
     Wd = resample_closed(target, 1024)
     tw = resample_closed(target, 120)
     tw = tw - tw.mean(0)
@@ -338,24 +361,39 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
             if x is not None:
                 cands.append(Start(score, x, L, tau, float(ang)))
     cands.sort(key=lambda s: s.score)
-    # distinct starts: skip near-duplicates (same rotation, neighbouring offset)
-    chosen = []
-    for s in cands:
-        if all(abs(s.rotation - c.rotation) > 1e-9 or
-               abs(((s.tau[0] - c.tau[0] + 0.5) % 1.0) - 0.5) > 1.5 / offsets for c in chosen):
-            chosen.append(s)
-        if len(chosen) == 2 * keep:
-            break
-    out = []
-    for s in chosen:
-        out.append(_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match,
-                                   math.pi / len(angles) if kind == "stretch" else 0.0, tw))
-    out.sort(key=lambda s: s.score)
-    return out[:keep]
+
+    def distinct(pool, count, chosen=()):
+        """The best of ``pool`` that are not near-duplicates (same rotation, neighbouring
+        offset) of each other or of ``chosen``."""
+        out = list(chosen)
+        for s in pool:
+            if len(out) == len(chosen) + count:
+                break
+            if all(abs(s.rotation - c.rotation) > 1e-9 or
+                   abs(((s.tau[0] - c.tau[0] + 0.5) % 1.0) - 0.5) > 1.5 / offsets
+                   for c in out):
+                out.append(s)
+        return out[len(chosen):]
+
+    def refined(chosen, simple_only):
+        out = [_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match,
+                               math.pi / len(angles) if kind == "stretch" else 0.0, tw,
+                               simple_only) for s in chosen]
+        return sorted(out, key=lambda s: s.score)
+
+    if not simple:
+        return refined(distinct(cands, 2 * keep), False)[:keep]
+    # the better half of the starts simple, the rest the best of any kind
+    n_simple = (keep + 1) // 2
+    simple_pool = [s for s in cands if _is_simple(s.x)]
+    first = refined(distinct(simple_pool, 2 * n_simple), True)[:n_simple]
+    rest = refined(distinct(cands, 2 * (keep - len(first)), first), False)
+    return sorted(first + rest[:keep - len(first)], key=lambda s: s.score)
 
 
 def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float,
-                    match: int = 0, angle_step: float = 0.0, tw=None) -> Start:
+                    match: int = 0, angle_step: float = 0.0, tw=None,
+                    simple: bool = False) -> Start:
     """Coordinate descent on the corner parameters (and, for the stretch lattices, the
     rotation before the stretch), halving the steps when nothing improves."""
     def rot(a):
@@ -376,7 +414,7 @@ def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float,
                 if np.any(np.diff(ext) <= 1e-3):
                     continue
                 w = _target_at(Wd, _params_from_corners(space, tau))
-                score, x, L, _ = _solve_start(space, kind, w, rot(ang), tw)
+                score, x, L, _ = _solve_start(space, kind, w, rot(ang), tw, simple)
                 if score < best.score:
                     best = Start(score, x, L, tau, ang)
                     improved = True
@@ -431,28 +469,52 @@ def single_thread():
 def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
     """The best tile of ``group`` for the target outline (m,2) (see the module docs)."""
     with single_thread():
-        return _fit_group(target, group, config)
+        cfg = config or FitConfig()
+        return _refine_fit(_global_stage(as_outline(target, "target"), group, cfg), cfg)
 
 
-def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
-    from .embedding import OrbifoldTutte
+@dataclass
+class _Stage:
+    """A group's global start, before the refinement."""
 
-    cfg = config or FitConfig()
+    group: object
+    target: np.ndarray
+    mesh: object
+    space: BoundarySpace
+    kind: str
+    starts: list
+    seconds: float
+
+    @property
+    def score(self) -> float:
+        return min((s.score for s in self.starts), default=np.inf)
+
+
+def _global_stage(target: np.ndarray, group: str, cfg: FitConfig) -> _Stage:
     t0 = time.perf_counter()
     g = get_group(group)
     if g.is_rigid:
         raise ValueError(f"group {g.name} has only mirrors: its tile cannot change shape; "
                          f"expected one of {', '.join(shape_groups())}")
-    target = as_outline(target, "target")
     mesh = make_mesh(g, cfg.resolution_for(g))
+    kind = lattice_kind(g) if cfg.lattice else "none"
+    space = boundary_space(mesh, g)
+    starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
+                           cfg.refine_corners, cfg.starts, cfg.match_vertices,
+                           cfg.simple_starts)
+    return _Stage(g, target, mesh, space, kind, starts, time.perf_counter() - t0)
+
+
+def _refine_fit(stage: _Stage, cfg: FitConfig) -> FitResult:
+    from .embedding import OrbifoldTutte
+
+    t0 = time.perf_counter() - stage.seconds
+    g, target, mesh, space, kind, starts = (stage.group, stage.target, stage.mesh,
+                                            stage.space, stage.kind, stage.starts)
     # the embedding's own weights in the fit's range (for translation groups the balanced
     # Laplacian, whose face potential stays zero here: the symmetric weights)
     emb = OrbifoldTutte(mesh, g, weight_range=cfg.weight_range)
     emb.requires_grad_(False)
-    kind = lattice_kind(g) if cfg.lattice else "none"
-    space = boundary_space(mesh, g)
-    starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
-                           cfg.refine_corners, cfg.starts, cfg.match_vertices)
     loop = torch.from_numpy(space.loop)
     W = torch.from_numpy(resample_closed(target, cfg.n_samples))
     W = W - W.mean(0)
@@ -533,20 +595,44 @@ def _fit_group(target, group: str, config: FitConfig | None) -> FitResult:
 def escherize_groups(target, groups=None, config: FitConfig | None = None,
                      progress=None) -> tuple[FitResult, list[dict]]:
     """Fit every group of ``groups`` (default :func:`shape_groups`); the best valid one by
-    procrustes distance and a table row per group (group, distance, valid, seconds)."""
+    procrustes distance and a table row per group (group, distance, valid, seconds).
+
+    Every group gets its global start; only the ``config.refine_groups`` groups whose
+    starts are closest to the target are refined (the winner's start ranks among the
+    first few), the others keep ``distance`` None and ``refined`` False in the table.  If
+    none of those gives a valid tile, the next ones are refined.
+    """
+    cfg = config or FitConfig()
     groups = shape_groups() if groups in (None, "auto") else list(groups)
     if not groups:
         raise ValueError("groups: expected at least one group name, got none")
     target = as_outline(target, "target")
-    best, table = None, []
-    for name in groups:
-        r = fit_group(target, name, config)
-        table.append({"group": r.group, "distance": r.distance, "valid": r.valid,
-                      "start_distance": r.start_distance, "seconds": r.seconds})
+    with single_thread():
+        stages = [_global_stage(target, name, cfg) for name in groups]
+    order = sorted(range(len(stages)), key=lambda i: stages[i].score)
+    quota = len(stages) if not cfg.refine_groups else cfg.refine_groups
+    rows: dict[int, dict] = {}
+    best = None
+    for rank, i in enumerate(order):
+        if rank >= quota and best is not None:
+            break
+        with single_thread():
+            r = _refine_fit(stages[i], cfg)
+        rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
+                   "start_distance": r.start_distance, "seconds": r.seconds,
+                   "refined": True}
         if progress is not None:
-            progress(table[-1])
+            progress(rows[i])
         if r.valid and (best is None or r.distance < best.distance):
             best = r
+    for i, st in enumerate(stages):
+        if i not in rows:
+            rows[i] = {"group": st.group.name, "distance": None, "valid": None,
+                       "start_distance": float(st.score), "seconds": st.seconds,
+                       "refined": False}
+            if progress is not None:
+                progress(rows[i])
+    table = [rows[i] for i in range(len(stages))]
     if best is None:
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))

@@ -192,3 +192,42 @@ def test_save_fit_is_a_run_folder_writer_like_optimize(tmp_path):
     with pytest.raises(RunFolderError, match="not written by escherkit"):
         save_fit(r, foreign, texture_steps=0, overwrite=True)
     assert (foreign / "config.json").read_text() == '{"mine": 1}'
+
+
+def test_group_search_refines_only_the_groups_with_the_closest_starts():
+    target = simplify_outline(load_outline("bird"), 60)
+    groups = ["632", "2222", "xx"]
+    cfg = FitConfig(**{**TINY, "refine_groups": 1})
+    best, table = escherize_groups(target, groups, cfg)
+    assert [row["group"] for row in table] == groups
+    refined = [row for row in table if row["refined"]]
+    skipped = [row for row in table if not row["refined"]]
+    assert len(refined) == 1 and refined[0]["group"] == best.group
+    assert all(row["distance"] is None for row in skipped)
+    # the one refined is the one whose global start was closest to the target
+    assert refined[0]["start_distance"] <= min(row["start_distance"] for row in skipped)
+    # 0 refines every group, and the winner is then the best of all of them
+    best_all, table_all = escherize_groups(target, groups, FitConfig(**{**TINY,
+                                                                       "refine_groups": 0}))
+    assert all(row["refined"] for row in table_all)
+    assert best_all.distance == min(row["distance"] for row in table_all)
+
+
+def test_simple_starts_are_kept_when_the_closest_placements_self_intersect():
+    from escherkit.escherize import _is_simple
+
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    bow = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], dtype=float)
+    assert _is_simple(square) and not _is_simple(bow)
+    target = simplify_outline(load_outline("lizard"), 60)
+    mesh = ek.make_mesh("2222/hexagon", 9)
+    space = boundary_space(mesh, "2222/hexagon")
+    loose = global_starts(space, "similarity", target, offsets=16, refine=2, keep=4,
+                          simple=False)
+    kept = global_starts(space, "similarity", target, offsets=16, refine=2, keep=4)
+    assert len(kept) == 4 and not all(_is_simple(s.x) for s in loose)
+    # at least the better half of the starts are simple boundaries, whatever the closest
+    # placements are; without the rule the closest ones may self-intersect
+    assert sum(_is_simple(s.x) for s in kept) >= 2
+    assert sum(_is_simple(s.x) for s in kept) >= sum(_is_simple(s.x) for s in loose)
+    assert min(s.score for s in loose) <= min(s.score for s in kept) + 1e-12
