@@ -21,8 +21,11 @@ For one group the search runs in two stages (issue 8, items 3-6):
    the target (:func:`escherkit.outline.procrustes_loss`): every iterate is a valid tile
    (paper, Theorem 1), and a step costs one sparse factorisation and one adjoint solve.
 
-Several starts are refined and the best by procrustes distance is kept; every result is
-checked with :func:`escherkit.check_tile`.
+Several starts are refined (the better half of them simple boundaries: the closest
+placements often self-intersect, and no tile can follow such a start) and the best by
+procrustes distance is kept; every result is checked with :func:`escherkit.check_tile`.
+:func:`escherize_groups` gives every group its global start and refines only the groups
+whose starts come closest to the target (``FitConfig.refine_groups``).
 """
 
 from __future__ import annotations
