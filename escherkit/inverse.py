@@ -98,8 +98,11 @@ def harmonic_matrix(system, V) -> sp.csr_matrix:
 
 
 def _feasible(A_eq, n_var, bounds):
+    # the solver meets the equations to its feasibility tolerance (1e-7 by default, which
+    # moves a nearly degenerate vertex by as much): ask for round-off
     res = linprog(np.zeros(n_var), A_eq=A_eq, b_eq=np.zeros(A_eq.shape[0]), bounds=bounds,
-                  method="highs")
+                  method="highs", options={"primal_feasibility_tolerance": 1e-10,
+                                           "dual_feasibility_tolerance": 1e-10})
     return res.x if res.status == 0 else None
 
 
@@ -109,7 +112,9 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
 
     ``weight_range`` (lo, hi) is the embedding's (default the paper's (0.05, 0.95)).
     Each equation's mean-value weights are rescaled into ``[low, high]`` (default: the
-    range shrunk by ``lo / 100`` at each end, i.e. [0.0505, 0.9495] for the paper's).
+    range shrunk by ``lo / 100`` at each end, i.e. [0.0505, 0.9495] for the paper's; at a
+    vertex where no weights fit that, by ``lo * 1e-4``, then ``lo * 1e-7``: a tile made by
+    weights at the very ends of the range).
     Where their spread is too wide for that (mean-value weights are one choice among
     many), a small linear program per vertex equation looks for other positive weights in
     ``[low, high]`` that the vertex's equation accepts; ValueError ("needs weights beyond
@@ -119,27 +124,35 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
 
     weight_range = WEIGHT_RANGE if weight_range is None else weight_range
     lo, span = weight_range_bounds(weight_range)
-    low = lo + 0.01 * lo if low is None else low
-    high = lo + span - 0.01 * lo if high is None else high
+    # the range shrunk by a margin (finite theta); a tile made by weights at the very ends
+    # of the range may need a thinner margin at a few vertices
+    margins = [0.01, 1e-4, 1e-7] if low is None and high is None else [None]
+    bounds = [(lo + m * lo if low is None else low,
+               lo + span - m * lo if high is None else high) if m is not None
+              else (low, high) for m in margins]
     w, groups = reproducing_weights(system, V)
     w = w.copy()
     M = None
     for ids in groups:
-        s = high / w[ids].max()
-        if w[ids].min() * s >= low:
+        low0, high0 = bounds[0]
+        s = high0 / w[ids].max()
+        if w[ids].min() * s >= low0:
             w[ids] *= s
             continue
         if M is None:
             M = harmonic_matrix(system, V).tocsc()
         sub = M[:, ids]
         sub = sub[np.unique(sub.nonzero()[0])]
-        x = _feasible(sub, len(ids), [(low, high)] * len(ids))
+        for low_, high_ in bounds:
+            x = _feasible(sub, len(ids), [(low_, high_)] * len(ids))
+            if x is not None:
+                break
         if x is None:
-            raise ValueError(f"the tile needs weights beyond the range [{low:.4g}, "
-                             f"{high:.4g}] at "
+            raise ValueError(f"the tile needs weights beyond the range [{low_:.4g}, "
+                             f"{high_:.4g}] at "
                              f"one vertex (mean-value spread {w[ids].max() / w[ids].min():.3g}"
                              f"; a linear program found no weights in the range)")
-        w[ids] = np.clip(x, low, high)
+        w[ids] = np.clip(x, low_, high_)
     return theta_from_weights(w, weight_range)
 
 

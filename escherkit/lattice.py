@@ -7,12 +7,12 @@ tile's area), that leaves:
 
 - ``"similarity"`` - o, o/hexagon, 2222, 2222/hexagon: translations and half-turns
   commute with every linear map, so every ``A`` of determinant 1 keeps the group.  Up to
-  a rotation every
-  such map is upper triangular (QR): ``[[exp(s), h], [0, exp(-s)]]``, two parameters
-  ``(s, h)`` (log-stretch, shear).
-- ``"stretch"`` - xx, xx/hexagon, \\*\\*, \\*x, 22x, 22\\*, 2\\*22, \\*2222: rectangular and rhombic
-  lattices whose mirrors and glides run along the canonical x and y axes; only a stretch
-  along those axes keeps them: ``diag(exp(s), exp(-s))``, one parameter ``s``.
+  a rotation every such map is upper triangular (QR): ``[[exp(s), h], [0, exp(-s)]]``,
+  two parameters ``(s, h)`` (log-stretch, shear).
+- ``"stretch"`` - xx, xx/hexagon, \\*\\*, \\*x, 22x, 22x/hexagon, 22\\*, 2\\*22, \\*2222:
+  rectangular and rhombic lattices whose mirrors and glides run along the canonical x and
+  y axes; only a stretch along those axes keeps them: ``diag(exp(s), exp(-s))``, one
+  parameter ``s``.
 - ``"none"`` - 333, 442, 632 and their mirror relatives (and variants): the lattice is
   square or hexagonal and rigid; the identity, no parameter.
 
@@ -34,7 +34,8 @@ _KIND = {
     "o": "similarity", "o/hexagon": "similarity", "2222": "similarity",
     "2222/hexagon": "similarity",
     "xx": "stretch", "xx/hexagon": "stretch", "**": "stretch", "*x": "stretch",
-    "22x": "stretch", "22*": "stretch", "2*22": "stretch", "*2222": "stretch",
+    "22x": "stretch", "22x/hexagon": "stretch", "22*": "stretch", "2*22": "stretch",
+    "*2222": "stretch",
     "333": "none", "333/hexagon": "none", "442": "none", "442/pentagon": "none",
     "632": "none", "632/pentagon": "none", "3*3": "none", "4*2": "none", "*333": "none",
     "*442": "none", "*632": "none",

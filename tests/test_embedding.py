@@ -50,6 +50,26 @@ def test_every_valid_tile_is_reached(group_name):
     np.testing.assert_allclose(directed(theta).detach().numpy(), mild, atol=1e-9)
 
 
+@pytest.mark.parametrize("name,seed", [("442/pentagon", 5), ("2222/hexagon", 3)])
+def test_saturated_tiles_are_given_back_to_round_off(name, seed):
+    """A tile made by weights at the ends of the range has nearly degenerate vertices
+    (mean-value weights spread by 1e6 and more): the linear program's weights must still
+    reproduce it to round-off (its default tolerance moved such a vertex by 3e-7), and
+    within the range, with finite theta."""
+    mesh = ek.make_mesh(name, 13)
+    emb = ek.OrbifoldTutte(mesh, name)
+    directed = ek.OrbifoldTutte(mesh, name, laplacian="directed")
+    with torch.no_grad():
+        V = emb(ek.random_theta(mesh, 4.0, seed)).numpy()
+    w, equations = reproducing_weights(directed.system, V)
+    assert max(w[ids].max() / w[ids].min() for ids in equations) > 1e5
+    theta = reproducing_theta(directed.system, V)
+    assert np.isfinite(theta).all()
+    with torch.no_grad():
+        again = directed(torch.from_numpy(theta)).numpy()
+    assert np.abs(again - V).max() < 1e-10
+
+
 def test_negative_weights_fold_and_are_caught():
     """Negative control: the same system with some negative weights folds."""
     mesh = ek.make_mesh("442", 8)

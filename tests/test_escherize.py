@@ -32,7 +32,7 @@ def test_shape_groups_are_all_that_move():
     names = shape_groups()
     assert len(names) == len(ek.group_names()) - 4 and "2222" in names
     assert {"333/hexagon", "2222/hexagon", "442/pentagon", "632/pentagon",
-            "xx/hexagon"} <= set(names)
+            "xx/hexagon", "22x/hexagon"} <= set(names)
     assert not set(names) & {"*2222", "*333", "*442", "*632"}
 
 

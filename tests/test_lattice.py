@@ -38,7 +38,7 @@ def test_lattice_kind_table():
     assert {n for n in ek.group_names() if lattice_kind(n) == "similarity"} == {
         "o", "o/hexagon", "2222", "2222/hexagon"}
     assert {n for n in ek.group_names() if lattice_kind(n) == "stretch"} == {
-        "xx", "xx/hexagon", "**", "*x", "22x", "22*", "2*22", "*2222"}
+        "xx", "xx/hexagon", "**", "*x", "22x", "22x/hexagon", "22*", "2*22", "*2222"}
 
 
 @pytest.mark.parametrize("name", ek.group_names())

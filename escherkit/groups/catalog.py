@@ -150,6 +150,16 @@ def _build() -> list[GroupSpec]:
             description="perpendicular glides and half-turns, no mirrors",
         ),
         GroupSpec(
+            "22x/hexagon", "pgg", _split_hexagon(hexa, (0, 2)),
+            pairings=(P(0, 1, rotation(180, 0.5 * (hexa[0] + hexa[1]))),
+                      P(3, 4, rotation(180, 0.5 * (hexa[2] + hexa[3]))),
+                      P(2, 6, glide((0, 0), (0, 1), hexa[4] - hexa[1] * (-1, 1))),
+                      P(5, 7, glide((0, 0), (1, 0), hexa[5] - hexa[3] * (1, -1)))),
+            copies_per_cell=4,
+            description="perpendicular glides and half-turns, no mirrors (hexagonal tile: "
+                        "two sides turned about their midpoints, two pairs glided)",
+        ),
+        GroupSpec(
             "2*22", "cmm", [(0, 0), (2, 0), (1, 1), (0, 2)],
             pairings=(P(1, 2, rotation(180, (1, 1))),),
             mirrors=(0, 3),
