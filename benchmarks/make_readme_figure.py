@@ -21,7 +21,7 @@ from escherkit.escherize import FitConfig, escherize_groups, save_fit, shape_gro
 from escherkit.outline import load_outline, procrustes_align  # noqa: E402
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
-TARGETS = ("fa-fish", "fa-crow", "fa-otter")
+TARGETS = ("fa-fish", "fa-hippo", "fa-otter")
 
 
 def main(out="reports/figures/readme_escherize.png") -> None:

@@ -131,6 +131,29 @@ triangle is below it is invalid (:attr:`TileReport.min_area_ratio`).
 """
 
 
+MAX_EXTENT_RATIO = 1000.0
+"""Largest tile a valid tile may be, as its bounding-box diagonal over the square root of
+its area: positions are accurate relative to the tile's size, so a tile stretched into a
+thread (saturated weights can make a 22x/hexagon tile 10^5 long and 10^-5 thick) loses
+its thickness to round-off, and no picture or check can cover its lattice cell (beyond
+1000 a cell needs tens of thousands of copies)."""
+
+
+def extent_ratio(group: GroupSpec | str, V) -> float:
+    """The tile's bounding-box diagonal over ``sqrt(area)`` of ``group``'s tile (1.4 for a
+    square; at most :data:`MAX_EXTENT_RATIO` for a valid tile)."""
+    V = _as_numpy(V)
+    return float(np.linalg.norm(np.ptp(V, axis=0)) / np.sqrt(abs(get_group(group).area)))
+
+
+def representable(mesh: TileMesh, V) -> float:
+    """:func:`min_area_ratio`, or 0 for a tile beyond :data:`MAX_EXTENT_RATIO`: the
+    tile's margin in float64 (representable when at least :data:`MIN_AREA_RATIO`)."""
+    if extent_ratio(mesh.group, V) > MAX_EXTENT_RATIO:
+        return 0.0
+    return min_area_ratio(mesh, V)
+
+
 def min_area_ratio(mesh: TileMesh, V) -> float:
     """Smallest signed triangle area of V over the mean triangle area (tile area / #faces).
 
@@ -212,6 +235,10 @@ class TileReport:
     area_ratio : float
         Sum of the triangle areas over the group's tile area: 1 for a tile, k when the
         mesh covers the orbifold k times.
+    extent_ratio : float
+        Bounding-box diagonal over sqrt(area) (:func:`extent_ratio`); valid needs at most
+        :data:`MAX_EXTENT_RATIO`.  Beyond it the copies are not gathered (``n_copies``
+        0, overlap and gap infinite).
 
     ``ok`` is decided by the combinatorics, not by polygon unions: positive triangles
     above the float64 bound, boundary conditions, total angle right at every orbifold
@@ -231,10 +258,12 @@ class TileReport:
     min_area_ratio: float = 1.0
     angle_defect: float = 0.0
     area_ratio: float = 1.0
+    extent_ratio: float = 1.0
 
     @property
     def ok(self) -> bool:
         return (self.flipped == 0 and self.min_area_ratio >= MIN_AREA_RATIO and self.simple
+                and self.extent_ratio <= MAX_EXTENT_RATIO
                 and self.boundary_residual < self.tol and self.angle_defect < 1e-6
                 and abs(self.area_ratio - 1.0) < 1e-6
                 and self.overlap < self.tol and self.gap < self.tol)
@@ -245,7 +274,53 @@ class TileReport:
                 f"{self.min_area_ratio:.2e} of the mean (needs {MIN_AREA_RATIO:.0e}), "
                 f"boundary residual {self.boundary_residual:.2e}, angle defect "
                 f"{self.angle_defect:.2e}, area ratio {self.area_ratio:.9g}, overlap "
-                f"{self.overlap:.2e}, gap {self.gap:.2e} ({self.n_copies} copies)")
+                f"{self.overlap:.2e}, gap {self.gap:.2e} ({self.n_copies} copies)"
+                + ("" if self.extent_ratio <= MAX_EXTENT_RATIO else
+                   f", stretched {self.extent_ratio:.3g} times its size (at most "
+                   f"{MAX_EXTENT_RATIO:g})"))
+
+
+MAX_CHECK_COPIES = 200_000
+"""Most copies :func:`check_tile` gathers to cover its window (a tile stretched a thousand
+times its lattice cell needs thousands)."""
+
+
+def _copies_over(group: GroupSpec, V, P: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray) -> np.ndarray:
+    """(K,2,3) every copy of the tile (outline ``P``) whose bounding box meets the box
+    ``[lo, hi]``: for each copy in a lattice cell, the lattice shifts in the box of shifts
+    that bring its bounding box over the window (exact, and only as many as needed, also
+    for a long thin tile)."""
+    L = group.lattice
+    Li = np.linalg.inv(L)
+    out = []
+    for g in tile_copies(group, V, rings=0):
+        Q = P @ g[:, :2].T + g[:, 2]
+        smin, smax = lo - Q.max(axis=0), hi - Q.min(axis=0)   # shifts that overlap
+        corners = np.array([[x, y] for x in (smin[0], smax[0]) for y in (smin[1], smax[1])])
+        ij = corners @ Li                                    # shift = (i, j) @ L
+        i0, j0 = np.floor(ij.min(axis=0)).astype(np.int64)
+        i1, j1 = np.ceil(ij.max(axis=0)).astype(np.int64)
+        count = (i1 - i0 + 1) * (j1 - j0 + 1)
+        if count * len(group.cell_isometries) > MAX_CHECK_COPIES:
+            raise ValueError(
+                f"check_tile: the tile spans {np.ptp(P, axis=0).round(1).tolist()} against a "
+                f"lattice cell of {np.abs(L).sum(axis=0).round(2).tolist()}: covering one "
+                f"cell would take about {count * len(group.cell_isometries)} copies (at most "
+                f"{MAX_CHECK_COPIES}); a tile this stretched cannot be checked or drawn")
+        ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+        shifts = np.stack([ii.ravel(), jj.ravel()], axis=1) @ L
+        keep = np.all((shifts >= smin - 1e-9) & (shifts <= smax + 1e-9), axis=1)
+        for shift in shifts[keep]:
+            h = g.copy()
+            h[:, 2] += shift
+            out.append(h)
+    maps = np.stack(out)
+    # the tile itself first
+    first = int(np.argmin(np.abs(maps - np.concatenate([np.eye(2), np.zeros((2, 1))], 1))
+                          .reshape(len(maps), -1).sum(axis=1)))
+    maps[[0, first]] = maps[[first, 0]]
+    return maps
 
 
 def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
@@ -258,7 +333,8 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     affine-covariant) and the overlap and gap on the deformed group's copies of ``V``.
 
     Valid is decided combinatorially (see :class:`TileReport`): every triangle positive
-    and above :data:`MIN_AREA_RATIO` of the mean, the boundary conditions, the total angle
+    and above :data:`MIN_AREA_RATIO` of the mean, the tile no more than
+    :data:`MAX_EXTENT_RATIO` times its size, the boundary conditions, the total angle
     at every orbifold point, the area (degree one).  The overlap and gap of the copies are
     measured too, from snap-rounded pairwise intersections (:func:`tiling_overlap_gap`).
 
@@ -284,12 +360,16 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     c = V.mean(axis=0)
     half = 0.5 * float(np.max(np.abs(group.lattice).sum(axis=0)))
     window = box(c[0] - half, c[1] - half, c[0] + half, c[1] + half)
-    if maps is None:
-        reach = np.sqrt(2) * half + 2 * float(np.max(np.linalg.norm(P - c, axis=1)))
-        shortest = float(np.min(np.linalg.norm(group.lattice, axis=1)))
-        maps = tile_copies(group, V, rings=int(np.ceil(reach / shortest)) + 1)
-    maps = np.asarray(maps, dtype=np.float64)
     lo, hi = np.array(window.bounds[:2]), np.array(window.bounds[2:])
+    extent = extent_ratio(group, V)
+    if maps is None and extent > MAX_EXTENT_RATIO:
+        return TileReport(flipped, residual, float("inf"), float("inf"), simple, 0, tol,
+                          float(areas.min() / (group.area / len(areas))),
+                          angle_defect(mesh, group, V), float(areas.sum() / group.area),
+                          extent)
+    if maps is None:
+        maps = _copies_over(group, V, P, lo, hi)
+    maps = np.asarray(maps, dtype=np.float64)
     # copies whose disc around the moved centroid misses the window cannot touch it
     radius = float(np.max(np.linalg.norm(P - c, axis=1)))
     centre = maps[:, :, :2] @ c + maps[:, :, 2]
@@ -304,4 +384,4 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
         overlap = gap = float("inf")
     return TileReport(flipped, residual, max(overlap, 0.0), max(gap, 0.0), simple,
                       len(copies), tol, float(areas.min() / (group.area / len(areas))),
-                      angle_defect(mesh, group, V), float(areas.sum() / group.area))
+                      angle_defect(mesh, group, V), float(areas.sum() / group.area), extent)

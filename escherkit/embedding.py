@@ -22,7 +22,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
-from .checks import MIN_AREA_RATIO, min_area_ratio
+from .checks import MIN_AREA_RATIO, representable
 from .groups import GroupSpec, get_group
 from .groups import isometry as iso
 from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
@@ -91,9 +91,11 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     The tile of the result is representable in float64: where the embedding of ``mesh``
     (with ``laplacian``) would put a triangle below :data:`~escherkit.checks.MIN_AREA_RATIO`
     of the mean (a directed Laplacian squeezes a strip of the mesh geometrically, by up
-    to the weight ratio per edge: 19^30 over 30 edges), the field is scaled down, close
-    to the largest scale that keeps every triangle above it (its smallest triangle ends
-    within a factor 1000 of the bound, or the scale within 1e-3; a few solves); the
+    to the weight ratio per edge: 19^30 over 30 edges) or stretch the tile beyond
+    :data:`~escherkit.checks.MAX_EXTENT_RATIO` times its size, the field is scaled down,
+    close to the largest scale that keeps the tile within both bounds (its smallest
+    triangle ends within a factor 1000 of the bound, or the scale within 1e-3; a few
+    solves); the
     standard deviation returned may then be below ``std``.
     """
     if not isinstance(mesh, TileMesh):
@@ -130,7 +132,7 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     emb = per_mesh[laplacian]  # its own parameters are never changed: theta is passed in
     def ratio(scale):
         with torch.no_grad():
-            return min_area_ratio(mesh, emb(scale * theta))
+            return representable(mesh, emb(scale * theta))
 
     r_hi = ratio(1.0)
     if r_hi >= MIN_AREA_RATIO:
@@ -158,10 +160,11 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
 
 def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
     """True when the tile of ``embedding`` (at ``theta``, default its own parameters) has
-    no triangle below :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean triangle."""
+    no triangle below :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean triangle and
+    is no more than :data:`~escherkit.checks.MAX_EXTENT_RATIO` times its size."""
     with torch.no_grad():
         V = embedding(theta)
-    return min_area_ratio(embedding.mesh, V) >= MIN_AREA_RATIO
+    return representable(embedding.mesh, V) >= MIN_AREA_RATIO
 
 
 def safe_step(embedding, step, max_halvings: int = 10) -> float:

@@ -124,3 +124,67 @@ def test_random_theta_stays_representable():
     small = ek.random_theta(mesh, 0.5, 23)
     assert float(small.numpy().std()) == pytest.approx(0.5, rel=1e-9)
     assert min_area_ratio(mesh, emb(small).detach()) > MIN_AREA_RATIO
+
+
+def test_a_long_thin_tile_is_checked_with_only_the_copies_over_its_window(monkeypatch):
+    """A tile stretched 1000:1 (a deformed lattice) crosses one lattice cell with thousands
+    of copies' bounding boxes: check_tile gathers exactly those (not a square of rings of
+    side reach / shortest vector, which would be millions) and still finds it valid; a
+    moved copy among them is still caught."""
+    import escherkit.checks as checks
+
+    A = np.diag([np.exp(3.5), np.exp(-3.5)])
+    g = ek.get_group("xx").deformed(A)
+    mesh = ek.make_mesh("xx", 8)
+    V = ek.OrbifoldTutte(mesh, "xx")(ek.random_theta(mesh, 1.0, 3)).detach().numpy() @ A.T
+    r = ek.check_tile(mesh, g, V)
+    assert r.ok and 100 < r.n_copies < 20_000, r
+    maps = checks._copies_over(g, V, checks.outline(mesh, V), *np.split(
+        np.array(box_around(V, g)), 2))
+    assert np.allclose(maps[0], np.concatenate([np.eye(2), np.zeros((2, 1))], axis=1))
+    moved = maps.copy()
+    moved[1, :, 2] += 0.05
+    assert not ek.check_tile(mesh, g, V, maps=moved).ok
+    monkeypatch.setattr(checks, "MAX_CHECK_COPIES", 50)
+    with pytest.raises(ValueError, match="cannot be checked or drawn"):
+        ek.check_tile(mesh, g, V)
+
+
+def box_around(V, g):
+    c = V.mean(axis=0)
+    half = 0.5 * float(np.max(np.abs(g.lattice).sum(axis=0)))
+    return [c[0] - half, c[1] - half, c[0] + half, c[1] + half]
+
+
+def test_a_tile_stretched_into_a_thread_is_not_called_valid():
+    """Beyond MAX_EXTENT_RATIO (a tile 10^3 times its size) float64 cannot hold its
+    thickness and no check can cover a cell: refused, quickly, with the reason; and
+    random_theta keeps a saturated field of a general tile within the bound."""
+    import time
+
+    from escherkit.checks import MAX_EXTENT_RATIO, extent_ratio, representable
+
+    A = np.diag([np.exp(7.5), np.exp(-7.5)])
+    g = ek.get_group("xx").deformed(A)
+    mesh = ek.make_mesh("xx", 8)
+    V = ek.OrbifoldTutte(mesh, "xx")().detach().numpy() @ A.T
+    assert extent_ratio(g, V) > MAX_EXTENT_RATIO and representable(mesh, V @ np.linalg.inv(
+        A).T) > 0
+    t0 = time.perf_counter()
+    r = ek.check_tile(mesh, g, V)
+    assert not r.ok and r.n_copies == 0 and "stretched" in str(r)
+    assert time.perf_counter() - t0 < 5
+    # the same tile undeformed is fine
+    assert ek.check_tile(mesh, "xx", V @ np.linalg.inv(A).T).ok
+    # a smooth field (from the stress benchmark) whose full-strength tile is a thread
+    # about 3700 times its size: scaled down until it is within the bound
+    m = ek.make_mesh("22x/hexagon", 18)
+    emb = ek.OrbifoldTutte(m, "22x/hexagon")
+    theta = ek.random_theta(m, 4.0227225489618395, 48905784, smooth=True)
+    with torch.no_grad():
+        W = emb(theta).numpy()
+        full = emb(theta * 4.0227225489618395 / float(theta.std())).numpy()
+    assert extent_ratio("22x/hexagon", full) > 3 * MAX_EXTENT_RATIO
+    assert float(theta.std()) < 3.5
+    assert extent_ratio("22x/hexagon", W) <= MAX_EXTENT_RATIO
+    assert ek.check_tile(m, "22x/hexagon", W).ok

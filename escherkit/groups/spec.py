@@ -12,6 +12,23 @@ from . import isometry as iso
 _TOL = 1e-9
 
 
+def _lagrange_reduced(B: np.ndarray) -> np.ndarray:
+    """A reduced basis (rows: the shortest lattice vector, then the shortest independent
+    one, positively oriented) of the lattice with basis rows ``B`` (Lagrange-Gauss)."""
+    b1, b2 = np.array(B[0], dtype=np.float64), np.array(B[1], dtype=np.float64)
+    if b1 @ b1 > b2 @ b2:
+        b1, b2 = b2, b1
+    for _ in range(200):
+        mu = round(float(b1 @ b2) / float(b1 @ b1))
+        b2 = b2 - mu * b1
+        if b2 @ b2 >= b1 @ b1 * (1 - 1e-12):
+            break
+        b1, b2 = b2, b1
+    if b1[0] * b2[1] - b1[1] * b2[0] < 0:
+        b2 = -b2
+    return np.stack([b1, b2])
+
+
 @dataclass(frozen=True)
 class SidePairing:
     """Side ``a`` of the basic tile is mapped onto side ``b`` by the isometry ``g`` (2,3).
@@ -137,9 +154,20 @@ class GroupSpec:
             pairings.append(SidePairing(p.a, p.b, g))
         for k, r in zip(self.mirrors, self.mirror_reflections()):
             check(conj(r), f"the mirror of side {k}")
-        return GroupSpec(self.name, self.iuc, self.corners @ A.T, tuple(pairings),
-                         self.mirrors, self.copies_per_cell, self.description,
-                         linear=A @ self.linear, _base=self.base)
+        out = GroupSpec(self.name, self.iuc, self.corners @ A.T, tuple(pairings),
+                        self.mirrors, self.copies_per_cell, self.description,
+                        linear=A @ self.linear, _base=self.base)
+        # the lattice and the cell's copies carried over by A (exact), instead of the
+        # closure search, whose ball of group elements grows with the stretch squared
+        lattice, cells = self._structure
+        lattice = _lagrange_reduced(lattice @ A.T)
+        ref = out.reference_point
+        cells = [out._reduce(conj(g), lattice, ref) for g in cells]
+        cells.sort(key=lambda g: (np.linalg.norm(iso.apply(g, ref) - ref), g[0, 0], g[1, 0]))
+        identity = next(k for k, g in enumerate(cells) if np.allclose(g, iso.IDENTITY))
+        cells.insert(0, cells.pop(identity))
+        out.__dict__["_structure"] = (lattice, np.stack(cells))
+        return out
 
     # ------------------------------------------------------------------ basics
     @property
