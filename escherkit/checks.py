@@ -146,7 +146,7 @@ def extent_ratio(group: GroupSpec | str, V) -> float:
     return float(np.linalg.norm(np.ptp(V, axis=0)) / np.sqrt(abs(get_group(group).area)))
 
 
-def representable(mesh: TileMesh, V) -> float:
+def representable_margin(mesh: TileMesh, V) -> float:
     """:func:`min_area_ratio`, or 0 for a tile beyond :data:`MAX_EXTENT_RATIO`: the
     tile's margin in float64 (representable when at least :data:`MIN_AREA_RATIO`)."""
     if extent_ratio(mesh.group, V) > MAX_EXTENT_RATIO:
@@ -310,17 +310,13 @@ def _copies_over(group: GroupSpec, V, P: np.ndarray, lo: np.ndarray,
                 f"{MAX_CHECK_COPIES}); a tile this stretched cannot be checked or drawn")
         ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
         shifts = np.stack([ii.ravel(), jj.ravel()], axis=1) @ L
-        keep = np.all((shifts >= smin - 1e-9) & (shifts <= smax + 1e-9), axis=1)
-        for shift in shifts[keep]:
-            h = g.copy()
-            h[:, 2] += shift
-            out.append(h)
-    maps = np.stack(out)
-    # the tile itself first
-    first = int(np.argmin(np.abs(maps - np.concatenate([np.eye(2), np.zeros((2, 1))], 1))
-                          .reshape(len(maps), -1).sum(axis=1)))
-    maps[[0, first]] = maps[[first, 0]]
-    return maps
+        shifts = shifts[np.all((shifts >= smin - 1e-9) & (shifts <= smax + 1e-9), axis=1)]
+        shifts = shifts[np.argsort(np.linalg.norm(shifts, axis=1), kind="stable")]
+        h = np.repeat(g[None], len(shifts), axis=0)
+        h[:, :, 2] += shifts
+        out.append(h)
+    # the identity comes first in tile_copies and its zero shift first: the tile itself
+    return np.concatenate(out)
 
 
 def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,

@@ -272,7 +272,9 @@ def _escherize(args) -> int:
 
         def progress(row):
             if not row["refined"]:
-                print(f"  {row['group']:12s} start {row['start_distance']:.4f}: not refined "
+                score = row["start_score"]
+                print(f"  {row['group']:12s} start "
+                      f"{'none' if score is None else f'{score:.4f}'}: not refined "
                       "(farther than the best starts)", flush=True)
                 return
             print(f"  {row['group']:12s} procrustes distance {row['distance']:.4f}  "

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
-from .checks import MIN_AREA_RATIO, representable
+from .checks import MIN_AREA_RATIO, representable_margin
 from .groups import GroupSpec, get_group
 from .groups import isometry as iso
 from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
@@ -132,7 +132,7 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     emb = per_mesh[laplacian]  # its own parameters are never changed: theta is passed in
     def ratio(scale):
         with torch.no_grad():
-            return representable(mesh, emb(scale * theta))
+            return representable_margin(mesh, emb(scale * theta))
 
     r_hi = ratio(1.0)
     if r_hi >= MIN_AREA_RATIO:
@@ -164,7 +164,7 @@ def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
     is no more than :data:`~escherkit.checks.MAX_EXTENT_RATIO` times its size."""
     with torch.no_grad():
         V = embedding(theta)
-    return representable(embedding.mesh, V) >= MIN_AREA_RATIO
+    return representable_margin(embedding.mesh, V) >= MIN_AREA_RATIO
 
 
 def safe_step(embedding, step, max_halvings: int = 10) -> float:

@@ -343,10 +343,10 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
     """Corner placements along the target, each solved in closed form; the ``keep`` best
     (refined by coordinate descent on the corners), best first.
 
-    ``simple``: only boundaries without self-intersection are kept (and corner steps that
-    would make one are refused), unless no placement gives one: a tile follows a simple
-    start closely, while a self-intersecting one, however close to the target, ends far
-    from it."""
+    ``simple``: the better half of the starts are boundaries without self-intersection
+    (their corner steps may not make one), the rest the closest of any kind: a tile
+    follows a simple start closely, while a self-intersecting one, however close to the
+    target, often ends far from it."""
     Wd = resample_closed(target, 1024)
     tw = resample_closed(target, 120)
     tw = tw - tw.mean(0)
@@ -388,7 +388,7 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
         return refined(distinct(cands, 2 * keep), False)[:keep]
     # the better half of the starts simple, the rest the best of any kind
     n_simple = (keep + 1) // 2
-    simple_pool = [s for s in cands if _is_simple(s.x)]
+    simple_pool = (s for s in cands if _is_simple(s.x))  # tested only until enough
     first = refined(distinct(simple_pool, 2 * n_simple), True)[:n_simple]
     rest = refined(distinct(cands, 2 * (keep - len(first)), first), False)
     return sorted(first + rest[:keep - len(first)], key=lambda s: s.score)
@@ -491,6 +491,11 @@ class _Stage:
     @property
     def score(self) -> float:
         return min((s.score for s in self.starts), default=np.inf)
+
+    @property
+    def score_or_none(self) -> float | None:
+        """:attr:`score` for a table (JSON has no infinity: None when no start)."""
+        return float(self.score) if np.isfinite(self.score) else None
 
 
 def _global_stage(target: np.ndarray, group: str, cfg: FitConfig) -> _Stage:
@@ -601,9 +606,10 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     procrustes distance and a table row per group (group, distance, valid, seconds).
 
     Every group gets its global start; only the ``config.refine_groups`` groups whose
-    starts are closest to the target are refined (the winner's start ranks among the
-    first few), the others keep ``distance`` None and ``refined`` False in the table.  If
-    none of those gives a valid tile, the next ones are refined.
+    starts are closest to the target (``start_score``, the ranking) are refined (the
+    winner's start ranks among the first few), the others keep ``distance`` None and
+    ``refined`` False in the table.  If none of those gives a valid tile, the next ones
+    are refined.
     """
     cfg = config or FitConfig()
     groups = shape_groups() if groups in (None, "auto") else list(groups)
@@ -612,27 +618,27 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     target = as_outline(target, "target")
     with single_thread():
         stages = [_global_stage(target, name, cfg) for name in groups]
-    order = sorted(range(len(stages)), key=lambda i: stages[i].score)
-    quota = len(stages) if not cfg.refine_groups else cfg.refine_groups
-    rows: dict[int, dict] = {}
-    best = None
-    for rank, i in enumerate(order):
-        if rank >= quota and best is not None:
-            break
-        with single_thread():
+        order = sorted(range(len(stages)), key=lambda i: stages[i].score)
+        quota = cfg.refine_groups or len(stages)
+        rows: dict[int, dict] = {}
+        best = None
+        for rank, i in enumerate(order):
+            if rank >= quota and best is not None:
+                break
             r = _refine_fit(stages[i], cfg)
-        rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
-                   "start_distance": r.start_distance, "seconds": r.seconds,
-                   "refined": True}
-        if progress is not None:
-            progress(rows[i])
-        if r.valid and (best is None or r.distance < best.distance):
-            best = r
+            rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
+                       "start_score": stages[i].score_or_none,
+                       "start_distance": r.start_distance,
+                       "seconds": r.seconds, "refined": True}
+            if progress is not None:
+                progress(rows[i])
+            if r.valid and (best is None or r.distance < best.distance):
+                best = r
     for i, st in enumerate(stages):
         if i not in rows:
             rows[i] = {"group": st.group.name, "distance": None, "valid": None,
-                       "start_distance": float(st.score), "seconds": st.seconds,
-                       "refined": False}
+                       "start_score": st.score_or_none, "start_distance": st.score_or_none,
+                       "seconds": st.seconds, "refined": False}
             if progress is not None:
                 progress(rows[i])
     table = [rows[i] for i in range(len(stages))]

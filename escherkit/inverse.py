@@ -126,10 +126,9 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
     lo, span = weight_range_bounds(weight_range)
     # the range shrunk by a margin (finite theta); a tile made by weights at the very ends
     # of the range may need a thinner margin at a few vertices
-    margins = [0.01, 1e-4, 1e-7] if low is None and high is None else [None]
-    bounds = [(lo + m * lo if low is None else low,
-               lo + span - m * lo if high is None else high) if m is not None
-              else (low, high) for m in margins]
+    bounds = [(lo + m * lo if low is None else low, lo + span - m * lo if high is None
+               else high) for m in ((0.01, 1e-4, 1e-7) if low is None or high is None
+                                    else (0.0,))]
     w, groups = reproducing_weights(system, V)
     w = w.copy()
     M = None

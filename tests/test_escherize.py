@@ -205,7 +205,7 @@ def test_group_search_refines_only_the_groups_with_the_closest_starts():
     assert len(refined) == 1 and refined[0]["group"] == best.group
     assert all(row["distance"] is None for row in skipped)
     # the one refined is the one whose global start was closest to the target
-    assert refined[0]["start_distance"] <= min(row["start_distance"] for row in skipped)
+    assert refined[0]["start_score"] <= min(row["start_score"] for row in skipped)
     # 0 refines every group, and the winner is then the best of all of them
     best_all, table_all = escherize_groups(target, groups, FitConfig(**{**TINY,
                                                                        "refine_groups": 0}))

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -320,3 +322,29 @@ def test_strongly_deformed_groups_keep_their_cell(name):
         assert len(d.cell_isometries) == g.copies_per_cell
         assert abs(np.linalg.det(d.lattice)) == pytest.approx(g.copies_per_cell * g.area,
                                                                rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ek.group_names())
+def test_a_deformed_group_carries_the_lattice_the_closure_search_finds(name):
+    """deform() takes the lattice and the cell's copies from the base group by A; a group
+    built from the deformed data alone (found by the closure search) has the same lattice
+    (the same cell area and reduced basis lengths) and the same copies per cell, and a
+    strong stretch costs no search at all."""
+    import time
+
+    from escherkit.groups.spec import GroupSpec
+
+    n = n_lattice_params(name)
+    A = (lattice_matrix(name, torch.tensor([0.5, -0.3][:n])).numpy() if n
+         else np.array([[math.cos(0.3), -math.sin(0.3)], [math.sin(0.3), math.cos(0.3)]]))
+    d = ek.get_group(name).deformed(A)
+    fresh = GroupSpec(d.name, d.iuc, d.corners, d.pairings, d.mirrors, d.copies_per_cell)
+    np.testing.assert_allclose(abs(np.linalg.det(d.lattice)), abs(np.linalg.det(fresh.lattice)))
+    np.testing.assert_allclose(np.linalg.norm(d.lattice, axis=1),
+                               np.linalg.norm(fresh.lattice, axis=1), atol=1e-9)
+    assert len(d.cell_isometries) == len(fresh.cell_isometries)
+    np.testing.assert_allclose(d.cell_isometries[0], iso.IDENTITY, atol=1e-12)
+    if lattice_kind(name) != "none":
+        t0 = time.perf_counter()
+        far = ek.get_group(name).deformed(lattice_matrix(name, torch.tensor([6.0, 0.0][:n])))
+        assert far.lattice.shape == (2, 2) and time.perf_counter() - t0 < 0.5

@@ -162,13 +162,13 @@ def test_a_tile_stretched_into_a_thread_is_not_called_valid():
     random_theta keeps a saturated field of a general tile within the bound."""
     import time
 
-    from escherkit.checks import MAX_EXTENT_RATIO, extent_ratio, representable
+    from escherkit.checks import MAX_EXTENT_RATIO, extent_ratio, representable_margin
 
     A = np.diag([np.exp(7.5), np.exp(-7.5)])
     g = ek.get_group("xx").deformed(A)
     mesh = ek.make_mesh("xx", 8)
     V = ek.OrbifoldTutte(mesh, "xx")().detach().numpy() @ A.T
-    assert extent_ratio(g, V) > MAX_EXTENT_RATIO and representable(mesh, V @ np.linalg.inv(
+    assert extent_ratio(g, V) > MAX_EXTENT_RATIO and representable_margin(mesh, V @ np.linalg.inv(
         A).T) > 0
     t0 = time.perf_counter()
     r = ek.check_tile(mesh, g, V)

@@ -26,6 +26,14 @@ P6_PENTAGON = np.array([(0.0, 2.0), (-S3, 1.0), (0.0, 0.0), (S3 / 2, 0.5), (S3 /
                         (S3 / 4, 1.75)])
 
 
+def _pentagon_pairings(Q: np.ndarray, angle1: float, angle3: float) -> tuple:
+    """The pairings of a pentagon ``Q`` (with its midpoint corner 5): the two sides at
+    corner 1 turned onto each other by ``angle1`` about it, those at corner 3 by
+    ``angle3``, and the halves of the last side swapped about its midpoint."""
+    return (SidePairing(1, 0, rotation(angle1, Q[1])), SidePairing(3, 2, rotation(angle3, Q[3])),
+            SidePairing(4, 5, rotation(180, Q[5])))
+
+
 def _split_hexagon(hexa: np.ndarray, split) -> np.ndarray:
     """Corners of the hexagon ``hexa`` with the midpoints of the sides ``split`` added."""
     out = []
@@ -77,9 +85,7 @@ def _build() -> list[GroupSpec]:
         ),
         GroupSpec(
             "442/pentagon", "p4", P4_PENTAGON,
-            pairings=(P(1, 0, rotation(90, P4_PENTAGON[1])),
-                      P(3, 2, rotation(90, P4_PENTAGON[3])),
-                      P(4, 5, rotation(180, P4_PENTAGON[5]))),
+            pairings=_pentagon_pairings(P4_PENTAGON, 90, 90),
             copies_per_cell=4,
             description="quarter-turn centres of two kinds and half-turn centres "
                         "(pentagonal tile: two pairs about the quarter-turn corners, one "
@@ -105,9 +111,7 @@ def _build() -> list[GroupSpec]:
         ),
         GroupSpec(
             "632/pentagon", "p6", P6_PENTAGON,
-            pairings=(P(1, 0, rotation(60, P6_PENTAGON[1])),
-                      P(3, 2, rotation(120, P6_PENTAGON[3])),
-                      P(4, 5, rotation(180, P6_PENTAGON[5]))),
+            pairings=_pentagon_pairings(P6_PENTAGON, 60, 120),
             copies_per_cell=6,
             description="sixth-, third- and half-turn centres (pentagonal tile: a pair "
                         "about the sixth-turn corner, a pair about the third-turn corner, "

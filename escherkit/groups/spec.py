@@ -163,9 +163,8 @@ class GroupSpec:
         lattice = _lagrange_reduced(lattice @ A.T)
         ref = out.reference_point
         cells = [out._reduce(conj(g), lattice, ref) for g in cells]
+        # (as in the search: the identity first, ref being moved by every other element)
         cells.sort(key=lambda g: (np.linalg.norm(iso.apply(g, ref) - ref), g[0, 0], g[1, 0]))
-        identity = next(k for k, g in enumerate(cells) if np.allclose(g, iso.IDENTITY))
-        cells.insert(0, cells.pop(identity))
         out.__dict__["_structure"] = (lattice, np.stack(cells))
         return out
 
