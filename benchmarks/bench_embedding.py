@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 import escherkit as ek
-from escherkit import embedding
-from escherkit.embedding import solve_tutte
+from escherkit.tile import embedding
+from escherkit.tile.embedding import solve_tutte
 
 
 def sparse_step(emb, system, theta, serial_blas=True):

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from escherkit.escherize import FitConfig, escherize_groups, fit_group, shape_groups
-from escherkit.outline import load_outline
+from escherkit.fit.escherize import FitConfig, escherize_groups, fit_group, shape_groups
+from escherkit.fit.outline import load_outline
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
 
@@ -76,7 +76,7 @@ def main(argv=None) -> list[dict]:
                "groups": table}
         rows.append(row)
         if args.save:
-            from escherkit.escherize import save_fit
+            from escherkit.fit.escherize import save_fit
 
             save_fit(best, Path(args.save) / name, None, table, texture_steps=0, overwrite=True)
         refs = "" if ref is None else f"{ref.distance:9.4f} {ref.distance / best.distance:8.1f}"

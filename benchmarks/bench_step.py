@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from escherkit.optimize import OptimizeConfig, TileOptimizer
+from escherkit.fit.optimize import OptimizeConfig, TileOptimizer
 
 
 def timed(fn, repeat):

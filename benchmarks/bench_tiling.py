@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 import escherkit as ek
-from escherkit import tiling as T
+from escherkit.pictures import tiling as T
 
 
 def stripes_and_rings(n: int = 1024) -> torch.Tensor:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from escherkit.atomic import atomic_write_text
-from escherkit.outline import _mask_outline, load_outline, simplify_outline
+from escherkit.fit.outline import _mask_outline, load_outline, simplify_outline
+from escherkit.io.atomic import atomic_write_text
 
 HERE = Path(__file__).resolve().parent / "heldout"
 TUNING = Path(__file__).resolve().parent / "tuning"

@@ -17,8 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from escherkit.escherize import FitConfig, escherize_groups, save_fit, shape_groups  # noqa: E402
-from escherkit.outline import load_outline, procrustes_align  # noqa: E402
+from escherkit.fit.escherize import FitConfig, escherize_groups, save_fit, shape_groups  # noqa: E402
+from escherkit.fit.outline import load_outline, procrustes_align  # noqa: E402
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
 TARGETS = ("fa-fish", "fa-hippo", "fa-otter")

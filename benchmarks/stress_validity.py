@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 import escherkit as ek
-from escherkit.embedding import safe_step
+from escherkit.tile.embedding import safe_step
 
 RESOLUTIONS = (3, 5, 8, 12, 18, 24, 30)
 
@@ -99,7 +99,7 @@ def main(argv=None):
     print(f"  the guard shortened {shortened} of {counts['saturated+guard'][0]} saturated "
           f"steps ({undone} undone)")
     print(f"  smallest triangle over the mean: {smallest:.2e} "
-          f"(bound {ek.checks.MIN_AREA_RATIO:.0e})")
+          f"(bound {ek.tile.bounds.MIN_AREA_RATIO:.0e})")
     print(f"  {1e3 * dt / total:.1f} ms per tile (solve, guard and check), {dt:.0f} s in all")
     if first_bad:
         print("  first invalid:", first_bad)

@@ -6,29 +6,60 @@
     emb = ek.OrbifoldTutte(mesh, group)
     V = emb()                        # (n, 2) float64, a valid tile for any emb.theta
     ek.check_tile(mesh, group, V).ok
+
+The package is a house of wings, each importing only the wings below it (see
+``escherkit/README.md``)::
+
+    experiments/  sweeps, baselines, metrics tables, reports (papermill)
+    fit/          configs, the generation loop, escherize, outlines, load_run
+    pictures/     tiling pictures, colourings, export (PNG, SVG, OBJ, STL)
+    io/           run folders (lock, INCOMPLETE, weights-only loads), atomic writes
+    guidance/     SDS (diffusers), image and silhouette targets
+    render/       the differentiable rasteriser
+    tile/         base meshes, the orbifold Tutte embedding, its inverse, checks, bounds
+    groups/       the 17 groups and their general tiles as data, lattice maps
+
+``ek.*`` is the one flat public namespace; the old flat module paths
+(``escherkit.optimize``, ``escherkit.checks``, ...) still import for one release, with a
+DeprecationWarning.
 """
 
-from .checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
-from .embedding import (
+from . import _moved
+from .experiments import metrics
+from .experiments.sweep import load_metrics, sweep
+from .fit.optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
+from .fit.runs import Run, load_run
+from .groups import (
+    GroupSpec,
+    deform_group,
+    get_group,
+    group_names,
+    lattice_kind,
+    lattice_matrix,
+    lattice_params_from_matrix,
+    n_lattice_params,
+)
+from .pictures.tiling import colour_copies, plot_tile, plot_tiling, tiling_image
+from .tile.checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
+from .tile.embedding import (
     OrbifoldTutte,
     TutteSystem,
     random_theta,
     theta_from_weights,
     weights_from_theta,
 )
-from .groups import GroupSpec, get_group, group_names
-from .lattice import (
-    deform_group,
-    lattice_kind,
-    lattice_matrix,
-    lattice_params_from_matrix,
-    n_lattice_params,
-)
-from .mesh import TileMesh, make_mesh
-from .optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
-from .runs import Run, load_run
-from .sweep import load_metrics, sweep
-from .tiling import colour_copies, plot_tile, plot_tiling, tiling_image
+from .tile.mesh import TileMesh, make_mesh
+
+_moved.install(__name__)
+
+
+def __getattr__(name):
+    """``ek.checks``, ``ek.embedding``, ...: the old flat modules, for one release (warns)."""
+    if name in _moved.MOVED:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __version__ = "0.1.0"
 
@@ -36,8 +67,8 @@ __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
     "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "colour_copies",
     "deform_group", "get_group", "group_names", "lattice_kind", "lattice_matrix",
-    "lattice_params_from_matrix", "load_metrics", "load_run", "n_lattice_params", "Run",
-    "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta", "signed_areas",
-    "sweep", "theta_from_weights",
+    "lattice_params_from_matrix", "load_metrics", "load_run", "metrics", "n_lattice_params",
+    "Run", "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta",
+    "signed_areas", "sweep", "theta_from_weights",
     "tile_copies", "tiling_image", "tiling_overlap_gap", "weights_from_theta",
 ]

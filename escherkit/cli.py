@@ -6,6 +6,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from .experiments.sweep import RESULTS, sweep
+from .fit.escherize import FitConfig, escherize_groups, save_fit, shape_groups
+from .fit.optimize import OptimizeConfig, legacy_config, optimize, resolve_device
+from .fit.outline import load_outline
+from .fit.runs import load_run
+from .groups import get_group, group_names
+from .io.runfolder import refuse_existing_run
+from .pictures.export import save_png
+from .pictures.tiling import COLOURINGS, tiling_image
+
 
 def _common(p: argparse.ArgumentParser, steps: int, size: int, batch: int, mesh: int):
     p.add_argument("--group", default="632",
@@ -129,7 +139,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_from(args, guidance: dict):
-    from .optimize import OptimizeConfig
 
     # the raster loop fits one group; escherize's "auto" (outline fit only) stands for the
     # loop's usual group there
@@ -169,7 +178,6 @@ BAD_INPUT = (ValueError, OSError, ImportError)
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "groups":
-        from . import get_group, group_names
 
         for name in group_names():
             g = get_group(name)
@@ -182,7 +190,6 @@ def main(argv=None) -> int:
             return _error(err)
     if args.command == "sweep":
         return _sweep(args)
-    from .optimize import optimize
 
     if args.command == "generate":
         spec = {"kind": "sds", "prompt": args.prompt if len(args.prompt) > 1 else
@@ -210,7 +217,6 @@ def main(argv=None) -> int:
             shared.mesh_resolution = (24 if args.mesh_resolution is None
                                       else args.mesh_resolution)
             try:
-                from .optimize import resolve_device
 
                 resolve_device(_config_from(shared, {"kind": "image",
                                                      "target": args.target}).device)
@@ -245,10 +251,6 @@ def _escherize(args) -> int:
     import time
     import warnings
 
-    from .escherize import FitConfig, escherize_groups, save_fit, shape_groups
-    from .groups import get_group
-    from .outline import load_outline
-    from .runfolder import refuse_existing_run
 
     t0 = time.perf_counter()
     try:
@@ -259,7 +261,8 @@ def _escherize(args) -> int:
         else:
             groups = [get_group(args.group).name]
         out = Path(args.out)
-        refuse_existing_run(out, args.overwrite)  # before the fit's seconds, not after
+        # before the fit's seconds, not after
+        refuse_existing_run(out, args.overwrite, legacy_config)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             target = load_outline(args.target)
@@ -298,9 +301,6 @@ def _escherize(args) -> int:
 
 
 def _render_tiling(args) -> int:
-    from .export import save_png
-    from .runs import load_run
-    from .tiling import COLOURINGS, tiling_image
 
     if args.size < 1:
         raise ValueError(f"--size: expected a positive number of pixels, got {args.size}")
@@ -320,7 +320,6 @@ def _render_tiling(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .sweep import RESULTS, sweep
 
     try:
         df = sweep(args.spec, args.out, address=args.address, workers=args.workers,

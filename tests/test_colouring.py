@@ -10,7 +10,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 import escherkit as ek
-from escherkit import tiling as T
+from escherkit.pictures import tiling as T
 
 ALL = ek.group_names()
 
@@ -210,7 +210,7 @@ def test_svg_default_fills_follow_the_proper_colouring(tmp_path):
 
     from matplotlib.colors import to_hex
 
-    from escherkit import export as ex
+    from escherkit.pictures import export as ex
 
     g, m, V = random_tile("333")
     path = ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, rings=1)

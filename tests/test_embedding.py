@@ -8,7 +8,7 @@ from conftest import random_theta
 
 import escherkit as ek
 from escherkit.groups import isometry as iso
-from escherkit.inverse import reproducing_theta, reproducing_weights
+from escherkit.tile.inverse import reproducing_theta, reproducing_weights
 
 TRIALS = 50
 
@@ -239,7 +239,7 @@ def test_gradient_with_nested_dissection(name):
     system = ek.TutteSystem(mesh, name, ordering="metis")
     emb = ek.OrbifoldTutte(mesh, name)
     theta = random_theta(mesh.n_edges, 1.0, seed=3).requires_grad_()
-    fn = lambda t: ek.embedding.solve_tutte(system, emb.weights(t))  # noqa: E731
+    fn = lambda t: ek.tile.embedding.solve_tutte(system, emb.weights(t))  # noqa: E731
     assert torch.autograd.gradcheck(fn, (theta,), eps=1e-6, atol=1e-7)
     assert system.ordering_used == "metis"
 
@@ -247,7 +247,7 @@ def test_gradient_with_nested_dissection(name):
 def test_auto_ordering_picks_nested_dissection_where_it_saves_work():
     """The choice follows the multiply-adds of the candidates' LU at the fixed reference
     weights, so it never depends on the first solve."""
-    from escherkit.embedding import METIS_GAIN, _lu_multiply_adds, _splu_natural
+    from escherkit.tile.embedding import METIS_GAIN, _lu_multiply_adds, _splu_natural
     mesh = ek.make_mesh("4*2", 60)
     costs = {}
     for ordering in ("mmd", "metis"):
@@ -288,7 +288,7 @@ def test_large_systems_run_blas_on_one_thread(monkeypatch):
     """Above SERIAL_BLAS_MIN unknowns SuperLU's BLAS runs on one thread (restored after);
     the answer is the same as with the BLAS left alone."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    from escherkit import embedding
+    from escherkit.tile import embedding
 
     def blas_threads():
         return [d["num_threads"] for d in threadpoolctl.threadpool_info()

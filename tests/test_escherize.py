@@ -10,7 +10,7 @@ import torch
 
 import escherkit as ek
 from escherkit.cli import main
-from escherkit.escherize import (
+from escherkit.fit.escherize import (
     FitConfig,
     boundary_space,
     escherize_groups,
@@ -18,7 +18,7 @@ from escherkit.escherize import (
     global_starts,
     shape_groups,
 )
-from escherkit.outline import load_outline, procrustes_distance, simplify_outline
+from escherkit.fit.outline import load_outline, procrustes_distance, simplify_outline
 
 TINY = dict(mesh_resolution=6, offsets=8, rotations=4, refine_corners=2, starts=1,
             fit_steps=10, steps=10, explore_steps=5)
@@ -173,8 +173,8 @@ def test_benchmark_script_runs_on_the_held_out_set(capsys):
 def test_save_fit_is_a_run_folder_writer_like_optimize(tmp_path):
     """save_fit takes the folder's lock, refuses a folder that holds a run unless asked to
     overwrite, never overwrites a foreign config.json, and leaves no INCOMPLETE marker."""
-    from escherkit.escherize import save_fit
-    from escherkit.runfolder import INCOMPLETE, LOCK, RunFolderError
+    from escherkit.fit.escherize import save_fit
+    from escherkit.io.runfolder import INCOMPLETE, LOCK, RunFolderError
 
     r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
     out = tmp_path / "run"
@@ -214,7 +214,7 @@ def test_group_search_refines_only_the_groups_with_the_closest_starts():
 
 
 def test_simple_starts_are_kept_when_the_closest_placements_self_intersect():
-    from escherkit.escherize import _is_simple
+    from escherkit.fit.escherize import _is_simple
 
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
     bow = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], dtype=float)

@@ -10,8 +10,8 @@ from PIL import Image
 from shapely.geometry import Point, Polygon
 
 import escherkit as ek
-from escherkit import export as ex
-from escherkit import tiling as T
+from escherkit.pictures import export as ex
+from escherkit.pictures import tiling as T
 
 SVG = "{http://www.w3.org/2000/svg}"
 

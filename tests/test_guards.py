@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import escherkit as ek
-from escherkit.embedding import TutteSystem, random_theta, theta_from_weights
-from escherkit.optimize import OptimizeConfig
+from escherkit.fit.optimize import OptimizeConfig
+from escherkit.tile.embedding import TutteSystem, random_theta, theta_from_weights
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +173,7 @@ def test_config_round_trip_and_files_check():
     assert "check_files" not in d and OptimizeConfig.from_dict(d, check_files=False) == cfg
     with pytest.raises(ValueError, match="existing image file"):
         OptimizeConfig.from_dict(d)
-    from escherkit.optimize import resolve_device
+    from escherkit.fit.optimize import resolve_device
 
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     with pytest.raises(ValueError, match="device 'cuda:99'"):

@@ -6,7 +6,7 @@ import torch
 
 import escherkit as ek
 from escherkit.groups import isometry as iso
-from escherkit.lattice import deform_group, lattice_kind, lattice_matrix, n_lattice_params
+from escherkit.groups.lattice import deform_group, lattice_kind, lattice_matrix, n_lattice_params
 
 SHEAR = np.array([[1.0, 0.7], [0.0, 1.0]])
 STRETCH = np.diag([1.6, 1 / 1.6])
@@ -226,8 +226,8 @@ def test_embedding_and_system_need_the_canonical_group():
 def test_pictures_and_exports_of_a_deformed_tiling(tmp_path):
     import xml.etree.ElementTree as ET
 
-    from escherkit import export as ex
-    from escherkit import tiling as T
+    from escherkit.pictures import export as ex
+    from escherkit.pictures import tiling as T
 
     g, d, mesh, V = deformed_tile("2222", params=(0.5, 0.6))
     img = T.tiling_image(mesh, V, torch.ones(1, 4, 4), d, phi=0.3, size=96,
@@ -294,7 +294,7 @@ def test_wider_weight_range_gives_valid_and_thinner_tiles():
 def test_reproducing_theta_in_a_wider_range():
     """The inverse direction accepts the range: theta found for the wide range reproduces
     a tile made with weights spread beyond the paper's range."""
-    from escherkit.inverse import reproducing_theta
+    from escherkit.tile.inverse import reproducing_theta
 
     g = ek.get_group("442")
     mesh = ek.make_mesh(g, 7)

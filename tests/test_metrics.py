@@ -8,7 +8,7 @@ import torch
 
 import escherkit as ek
 from escherkit import metrics
-from escherkit.baselines import (
+from escherkit.experiments.baselines import (
     PROMPT_ENGINEERING,
     best_circular_shift,
     ote_config,

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import escherkit as ek
-from escherkit.optimize import OptimizeConfig, TileOptimizer, optimize, symmetry_maps
+from escherkit.fit.optimize import OptimizeConfig, TileOptimizer, optimize, symmetry_maps
 
 
 def small(**kw):
@@ -80,7 +80,7 @@ def test_resume_continues_exactly(tmp_path):
 def test_interrupt_inside_a_step_resumes_exactly(tmp_path):
     """Ctrl-C in the middle of a step (here: inside the guidance, after the step's random
     draws) saves the state before that step, so the resumed run is the uninterrupted one."""
-    from escherkit.optimize import make_guidance
+    from escherkit.fit.optimize import make_guidance
 
     cfg = small(steps=6)
     straight = optimize(cfg, progress=False)

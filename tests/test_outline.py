@@ -9,7 +9,7 @@ import torch
 from PIL import Image
 
 from escherkit import metrics
-from escherkit.outline import (
+from escherkit.fit.outline import (
     as_outline,
     load_outline,
     procrustes_align,

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from escherkit.cli import main
-from escherkit.optimize import OptimizeConfig, optimize
-from escherkit.runfolder import (
+from escherkit.fit.optimize import OptimizeConfig, optimize
+from escherkit.io.runfolder import (
     INCOMPLETE,
     LOCK,
     RunFolderError,
@@ -146,14 +146,14 @@ def test_a_second_writer_is_refused(tmp_path):
 
 
 def test_a_run_killed_while_saving_is_marked_incomplete(tmp_path, monkeypatch, capsys):
-    import escherkit.export
+    import escherkit.fit.optimize
 
     out = tmp_path / "killed"
 
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(escherkit.export, "save_obj", killed)
+    monkeypatch.setattr(escherkit.fit.optimize, "save_obj", killed)  # the name it saves with
     with pytest.raises(KeyboardInterrupt):
         optimize(small(), out_dir=out, progress=False)
     monkeypatch.undo()

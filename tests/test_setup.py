@@ -15,11 +15,11 @@ import pytest
 from PIL import Image
 
 import escherkit as ek
-import escherkit.export
 import escherkit.guidance
+import escherkit.pictures.export
 from escherkit import nbclean, reports
 from escherkit._optional import MissingExtraError, require
-from escherkit.atomic import _umask
+from escherkit.io.atomic import _umask
 
 ROOT = reports.ROOT
 EXTRA_MODULES = ["diffusers", "transformers", "huggingface_hub", "tokenizers", "pyvista", "vtk",
@@ -45,7 +45,7 @@ needs_git = pytest.mark.skipif(shutil.which("git") is None or _git("rev-parse").
 
 @pytest.mark.parametrize("module,extra,call", [
     ("diffusers", "sds", lambda tmp: ek.guidance.build_tiny_sd(tmp / "sd")),
-    ("pyvista", "print", lambda tmp: ek.export.save_stl(
+    ("pyvista", "print", lambda tmp: ek.pictures.export.save_stl(
         tmp / "t.stl", ek.make_mesh(ek.get_group("442"), 4),
         ek.OrbifoldTutte(ek.make_mesh(ek.get_group("442"), 4), ek.get_group("442"))().detach(),
         3.0, 50.0)),
@@ -91,7 +91,7 @@ class Block(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, Block())
 import escherkit as ek
 import escherkit.guidance
-from escherkit import export
+from escherkit.pictures import export
 cfg = ek.OptimizeConfig(group="442", guidance={"kind": "image", "target": "bird"}, steps=2,
                         mesh_resolution=5, render_size=24, texture_size=8, augment=False)
 res = ek.optimize(cfg, out_dir=sys.argv[2], progress=False)

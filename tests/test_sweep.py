@@ -19,7 +19,7 @@ import escherkit as ek
 from escherkit.cli import main as cli_main
 from escherkit.metrics import tile_metrics
 
-sw = sys.modules["escherkit.sweep"]  # the module (ek.sweep is the function)
+sw = sys.modules["escherkit.experiments.sweep"]  # the module (ek.sweep is the function)
 
 try:
     import ray

@@ -8,7 +8,7 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 
 import escherkit as ek  # noqa: E402
-from escherkit import tiling as T  # noqa: E402
+from escherkit.pictures import tiling as T  # noqa: E402
 
 WHITE = torch.ones(1, 4, 4)
 

@@ -6,8 +6,8 @@ import torch
 from conftest import ALL_GROUPS
 
 import escherkit as ek
-from escherkit.embedding import circulation_matrix
-from escherkit.inverse import (
+from escherkit.tile.embedding import circulation_matrix
+from escherkit.tile.inverse import (
     balanced_weights,
     harmonic_matrix,
     reproducing_theta,
@@ -157,7 +157,7 @@ def test_reproducing_theta_refuses_only_what_the_range_cannot_reach():
 
 
 def test_optimiser_trains_checkpoints_and_saves_the_potential(tmp_path):
-    from escherkit.optimize import OptimizeConfig, TileOptimizer, optimize
+    from escherkit.fit.optimize import OptimizeConfig, TileOptimizer, optimize
 
     cfg = OptimizeConfig(group="o", guidance={"kind": "image", "target": "fish"},
                          mesh_resolution=5, render_size=32, batch_size=1, steps=3,

@@ -5,8 +5,9 @@ import pytest
 import torch
 
 import escherkit as ek
-from escherkit.checks import MIN_AREA_RATIO, angle_defect, min_area_ratio
-from escherkit.embedding import safe_step, tile_representable
+from escherkit.tile.bounds import MIN_AREA_RATIO, min_area_ratio
+from escherkit.tile.checks import angle_defect
+from escherkit.tile.embedding import safe_step, tile_representable
 
 
 def saturated(mesh, level=30.0):
@@ -131,7 +132,7 @@ def test_a_long_thin_tile_is_checked_with_only_the_copies_over_its_window(monkey
     of copies' bounding boxes: check_tile gathers exactly those (not a square of rings of
     side reach / shortest vector, which would be millions) and still finds it valid; a
     moved copy among them is still caught."""
-    import escherkit.checks as checks
+    import escherkit.tile.checks as checks
 
     A = np.diag([np.exp(3.5), np.exp(-3.5)])
     g = ek.get_group("xx").deformed(A)
@@ -162,7 +163,7 @@ def test_a_tile_stretched_into_a_thread_is_not_called_valid():
     random_theta keeps a saturated field of a general tile within the bound."""
     import time
 
-    from escherkit.checks import MAX_EXTENT_RATIO, extent_ratio, representable_margin
+    from escherkit.tile.bounds import MAX_EXTENT_RATIO, extent_ratio, representable_margin
 
     A = np.diag([np.exp(7.5), np.exp(-7.5)])
     g = ek.get_group("xx").deformed(A)

@@ -1,39 +1,25 @@
-"""The 17 wallpaper groups, addressed by orbifold notation or IUC name."""
+"""The wallpaper groups as data: the lowest wing of escherkit.
+
+Owns the 17 groups and their general tiles (``catalog``: corners and side pairings, plain
+data), the isometries they are made of (``isometry``), orbifold facts derived from the data
+(``orbifold``: corner classes, translation symmetries), name look-up (``registry``) and the
+lattice maps that keep a group (``lattice``). Imports nothing else of escherkit.
+"""
 
 from __future__ import annotations
 
 from . import isometry
 from .catalog import GROUPS
+from .lattice import (
+    deform_group,
+    lattice_kind,
+    lattice_matrix,
+    lattice_params_from_matrix,
+    n_lattice_params,
+)
+from .registry import get_group, group_names
 from .spec import GroupSpec, SidePairing
 
-__all__ = ["GroupSpec", "SidePairing", "get_group", "group_names", "isometry"]
-
-_IUC = {}
-for _g in GROUPS.values():
-    _IUC.setdefault(_g.iuc.lower(), _g.name)
-
-
-def group_names(variants: bool = True) -> list[str]:
-    """Orbifold names of all 17 groups, plus the variants (``"o/hexagon"``, ...)."""
-    return [n for n in GROUPS if variants or "/" not in n]
-
-
-def get_group(name: str | GroupSpec) -> GroupSpec:
-    """The group called ``name`` in orbifold notation (``"632"``) or IUC (``"p6"``).
-
-    Raises
-    ------
-    ValueError
-        For an unknown name; the message lists every valid name in both notations.
-    """
-    if isinstance(name, GroupSpec):
-        return name
-    if not isinstance(name, str):
-        raise ValueError(f"group name must be a str, got {type(name).__name__}")
-    key = name.strip()
-    if key in GROUPS:
-        return GROUPS[key]
-    if key.lower() in _IUC:
-        return GROUPS[_IUC[key.lower()]]
-    listing = ", ".join(f"{g.name} ({g.iuc})" for g in GROUPS.values())
-    raise ValueError(f"unknown wallpaper group {name!r}; expected one of: {listing}")
+__all__ = ["GROUPS", "GroupSpec", "SidePairing", "deform_group", "get_group", "group_names",
+           "isometry", "lattice_kind", "lattice_matrix", "lattice_params_from_matrix",
+           "n_lattice_params"]

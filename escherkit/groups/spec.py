@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 
 from . import isometry as iso
+from .orbifold import corner_classes
 
 _TOL = 1e-9
 
@@ -115,7 +116,7 @@ class GroupSpec:
         the group: every conjugated generator must again be an isometry (true for any
         ``A`` up to similarity for o and 2222, for a stretch along the mirror and glide
         axes of the rectangular and rhombic groups, and only for similarities otherwise;
-        see :mod:`escherkit.lattice`).  Deforming a deformed group composes the maps:
+        see :mod:`escherkit.groups.lattice`).  Deforming a deformed group composes the maps:
         the result has ``linear = A @ self.linear`` and the same :attr:`base`.
 
         Raises
@@ -145,7 +146,7 @@ class GroupSpec:
                 raise ValueError(
                     f"A = {np.round(A, 6).tolist()} does not keep group {self.name}: "
                     f"{what} becomes {np.round(M, 6).tolist()}, which is not an isometry "
-                    f"(|M^T M - I| = {err:.2e}); allowed maps: escherkit.lattice")
+                    f"(|M^T M - I| = {err:.2e}); allowed maps: escherkit.groups.lattice")
 
         pairings = []
         for p in self.pairings:
@@ -184,7 +185,6 @@ class GroupSpec:
     def cones(self) -> tuple:
         """``(corner, order)`` of each rotation centre of the orbifold (2 pi / order = the
         total angle of its corner class), one corner per centre."""
-        from .orbifold import corner_classes
 
         return tuple((cc.members[0], round(2 * np.pi / cc.angle)) for cc in
                      corner_classes(self) if cc.singular and cc.mirror is None)
@@ -192,7 +192,6 @@ class GroupSpec:
     @cached_property
     def mirror_corners(self) -> tuple:
         """``(corner, order)`` of each mirror corner (where mirrors meet at pi / order)."""
-        from .orbifold import corner_classes
 
         return tuple((cc.members[0], round(np.pi / cc.angle)) for cc in
                      corner_classes(self) if cc.singular and cc.mirror is not None)

@@ -5,6 +5,9 @@ with ``images`` (B, C, H, W) in [0, 1] and ``alpha`` (B, 1, H, W) the tile's
 coverage; see :mod:`escherkit.guidance.base`. Importing this package does not
 import diffusers or transformers; :class:`SDSGuidance` and :func:`build_tiny_sd`
 import them when called.
+
+Wing ``guidance`` (above ``render``): imports only ``_optional`` and ``data`` of escherkit;
+a new guidance goes here, with the same call protocol.
 """
 
 from .base import Guidance, GuidanceOutput, LossGuidance

@@ -10,6 +10,9 @@ Four primitives in the spirit of nvdiffrast, each a tensor contract:
 
 plus :func:`render_tiles` that chains them, and 2D similarity cameras
 (:class:`Camera`, :func:`frame_tile`, :func:`random_similarity`).
+
+Wing ``render`` (above ``groups`` and ``tile``): imports no other escherkit wing; it knows
+meshes only as tensors.
 """
 
 from .camera import Camera, frame_tile, random_similarity, rotation_matrix

@@ -55,14 +55,14 @@ class RunExistsError(RunFolderError, FileExistsError):
     """The folder holds a run already, and neither resuming nor overwriting was asked."""
 
 
-def refuse_existing_run(run_dir, overwrite: bool = False) -> None:
+def refuse_existing_run(run_dir, overwrite: bool = False, legacy=None) -> None:
     """Refuse to start a new run in ``run_dir`` when it holds one (a finished run's
     ``result.json`` or a checkpoint), unless ``overwrite``; a ``config.json`` that
     escherkit did not write is refused even then (:func:`read_config_dict`)."""
     run = Path(run_dir)
     if run.exists() and not run.is_dir():
         raise NotADirectoryError(f"out_dir: expected a folder, got the file {run}")
-    read_config_dict(run)
+    read_config_dict(run, legacy)
     if not overwrite and ((run / "result.json").exists() or (run / "checkpoint.pt").exists()):
         raise RunExistsError(
             f"{run} holds a run already; pass overwrite=True to replace it, or choose "
@@ -126,12 +126,17 @@ def load_pt(path, what: str, required=()) -> dict:
     return state
 
 
-def read_config_dict(run_dir) -> dict | None:
+def read_config_dict(run_dir, legacy=None) -> dict | None:
     """The config dict stored in ``run_dir/config.json`` (``"format"`` key removed).
 
     Returns ``None`` when there is no config.json.  Raises :class:`RunFolderError` for a
     config.json that escherkit did not write (not JSON, not an object, or without the
     ``"format": "escherkit-run/1"`` key and not a valid escherkit config either).
+
+    ``legacy`` judges a config written before the format key: a callable that raises
+    ``TypeError`` or ``ValueError`` for a dict that is no escherkit config (the fit wing
+    passes its config parser; this wing knows no config schema). Without it such a file
+    is refused as foreign.
     """
     path = Path(run_dir) / "config.json"
     if not path.exists():
@@ -149,10 +154,10 @@ def read_config_dict(run_dir) -> dict | None:
     if fmt is not None and fmt != RUN_FORMAT:
         raise RunFolderError(f"{path}: expected format {RUN_FORMAT!r}, got {fmt!r}")
     if fmt is None:  # written before the format key: accept a valid escherkit config only
-        from .optimize import OptimizeConfig
-
+        if legacy is None:
+            raise RunFolderError(foreign)
         try:
-            OptimizeConfig.from_dict(data, check_files=False)
+            legacy(data)
         except (TypeError, ValueError):
             raise RunFolderError(foreign) from None
     return data

@@ -23,11 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ._optional import require
-from .guidance.base import LossGuidance
-from .guidance.composite import plain_background
+from .._optional import require
+from ..fit.optimize import OptimizeConfig, OptimizeResult, optimize
+from ..guidance import ImageTargetGuidance
+from ..guidance.base import LossGuidance
+from ..guidance.composite import plain_background
+from ..guidance.sds import DEFAULT_MODEL, WeightsNotFoundError, resolve_model_folder
 from .metrics import background_fraction
-from .optimize import OptimizeConfig, OptimizeResult, optimize
 
 __all__ = [
     "PROMPT_ENGINEERING", "PromptOnlyResult", "TiledImageResult", "best_circular_shift",
@@ -104,7 +106,7 @@ def ote_baseline(config: OptimizeConfig, guidance=None, out_dir=None,
                  **kwargs) -> OptimizeResult:
     """"OTE + guidance": optimise only the texture of the uniform-weight Orbifold Tutte tile.
 
-    ``kwargs`` go to :func:`escherkit.optimize` (e.g. ``overwrite=True``).
+    ``kwargs`` go to :func:`escherkit.fit.optimize` (e.g. ``overwrite=True``).
     """
     return optimize(ote_config(config), guidance=guidance, out_dir=out_dir, **kwargs)
 
@@ -151,7 +153,6 @@ def tiled_target_loss(target, size: int, channels: int = 1) -> LossGuidance:
     """Loss of square crops (B, C, size, size): the target at ``size`` px composited on the
     best plain background, placed at the best circular shift (:func:`best_circular_shift`),
     mean squared error. ``target`` is an :class:`ImageTargetGuidance` or a target name."""
-    from .guidance import ImageTargetGuidance
 
     g = target if hasattr(target, "resized") else ImageTargetGuidance(target)
     t, m = g.resized((size, size), channels)
@@ -205,7 +206,6 @@ def tiled_image_baseline(target="bird", size: int = 64, steps: int = 300, lr: fl
     """
     if grid < 2:
         raise ValueError(f"grid: expected at least 2, got {grid}")
-    from .guidance import ImageTargetGuidance
 
     g = target if hasattr(target, "resized") else ImageTargetGuidance(target)
     guidance = tiled_target_loss(g, size, channels)
@@ -299,7 +299,6 @@ def prompt_only(obj: str = "penguin", model: str | os.PathLike | None = None,
         With ``skipped = "skipped: no Stable Diffusion weights found (...)"`` when the
         weights are not on this machine.
     """
-    from .guidance.sds import DEFAULT_MODEL, WeightsNotFoundError, resolve_model_folder
 
     prompts = list(prompts) if prompts is not None else prompts_for(obj)
     name = os.fspath(model) if model is not None else DEFAULT_MODEL

@@ -9,27 +9,20 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
-from .groups import GroupSpec, get_group
+from ..groups import GroupSpec, get_group
+from ..groups.orbifold import corner_classes
+from .bounds import (  # min_area_ratio, representable_margin: their old home was here
+    MAX_EXTENT_RATIO,
+    MIN_AREA_RATIO,
+    as_numpy,
+    extent_ratio,
+    min_area_ratio,  # noqa: F401
+    representable_margin,  # noqa: F401
+    signed_areas,
+    triangle_angles,
+)
+from .embedding import tutte_system
 from .mesh import TileMesh
-
-
-def _as_numpy(V) -> np.ndarray:
-    if hasattr(V, "detach"):
-        V = V.detach().cpu().numpy()
-    V = np.asarray(V, dtype=np.float64)
-    if V.ndim != 2 or V.shape[1] != 2:
-        raise ValueError(f"V must have shape (n, 2), got {V.shape}")
-    if not np.all(np.isfinite(V)):
-        raise ValueError("V must be finite, got NaN or inf entries")
-    return V
-
-
-def signed_areas(V, F) -> np.ndarray:
-    """(m,) signed areas of triangles F (m,3) at positions V (n,2); positive = CCW."""
-    V = _as_numpy(V)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                  - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
 
 
 def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
@@ -53,7 +46,7 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
     group = get_group(group)
     if not isinstance(rings, (int, np.integer)) or rings < 0:
         raise ValueError(f"rings must be a non-negative int, got {rings!r}")
-    c = group.reference_point if V is None else _as_numpy(V).mean(axis=0)
+    c = group.reference_point if V is None else as_numpy(V).mean(axis=0)
     L = group.lattice
     cells = [group._reduce(g, L, c) for g in group.cell_isometries]
     ij = np.array([(i, j) for i in range(-rings, rings + 1) for j in range(-rings, rings + 1)])
@@ -74,7 +67,7 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
 
 def outline(mesh: TileMesh, V) -> np.ndarray:
     """(b,2) boundary polygon of the tile at positions V, counter-clockwise."""
-    return _as_numpy(V)[mesh.boundary_loop]
+    return as_numpy(V)[mesh.boundary_loop]
 
 
 def tiling_overlap_gap(polygons, window) -> tuple[float, float]:
@@ -117,62 +110,6 @@ def tiling_overlap_gap(polygons, window) -> tuple[float, float]:
     return overlap / W.area, max(W.area - (total - overlap), 0.0) / W.area
 
 
-MIN_AREA_RATIO = 1e-9
-"""Smallest triangle a valid tile may have, relative to the mean triangle ``area / #faces``.
-
-Why this figure: the solve's positions are accurate to about ``delta = 1e-13`` of the
-tile's size ``s`` (measured residuals and one step of refinement in extended precision
-give 1e-15 to 1e-13), so a triangle's area is known to about ``delta * s * h`` with ``h
-<= s / resolution`` its longest edge; against a mean triangle ``s^2 / (2 resolution^2)``
-that is a relative error of ``2 delta resolution``, 6e-12 at resolution 30 and 2e-11 at
-100.  Below 1e-9 the sign of a triangle is no longer certain in float64 (in the exact
-theorem every such tile is valid; the stored tile may not be).  A tile whose smallest
-triangle is below it is invalid (:attr:`TileReport.min_area_ratio`).
-"""
-
-
-MAX_EXTENT_RATIO = 1000.0
-"""Largest tile a valid tile may be, as its bounding-box diagonal over the square root of
-its area: positions are accurate relative to the tile's size, so a tile stretched into a
-thread (saturated weights can make a 22x/hexagon tile 10^5 long and 10^-5 thick) loses
-its thickness to round-off, and no picture or check can cover its lattice cell (beyond
-1000 a cell needs tens of thousands of copies)."""
-
-
-def extent_ratio(group: GroupSpec | str, V) -> float:
-    """The tile's bounding-box diagonal over ``sqrt(area)`` of ``group``'s tile (1.4 for a
-    square; at most :data:`MAX_EXTENT_RATIO` for a valid tile)."""
-    V = _as_numpy(V)
-    return float(np.linalg.norm(np.ptp(V, axis=0)) / np.sqrt(abs(get_group(group).area)))
-
-
-def representable_margin(mesh: TileMesh, V) -> float:
-    """:func:`min_area_ratio`, or 0 for a tile beyond :data:`MAX_EXTENT_RATIO`: the
-    tile's margin in float64 (representable when at least :data:`MIN_AREA_RATIO`)."""
-    if extent_ratio(mesh.group, V) > MAX_EXTENT_RATIO:
-        return 0.0
-    return min_area_ratio(mesh, V)
-
-
-def min_area_ratio(mesh: TileMesh, V) -> float:
-    """Smallest signed triangle area of V over the mean triangle area (tile area / #faces).
-
-    At least :data:`MIN_AREA_RATIO` for a tile that float64 represents faithfully.
-    """
-    areas = signed_areas(V, mesh.faces)
-    return float(areas.min() / (get_group(mesh.group).area / len(areas)))
-
-
-def _triangle_angles(V, F) -> np.ndarray:
-    """(m, 3) signed interior angles of triangles F at their three corners."""
-    out = np.empty((len(F), 3))
-    for k in range(3):
-        a, b, c = V[F[:, k]], V[F[:, (k + 1) % 3]], V[F[:, (k + 2) % 3]]
-        u, w = b - a, c - a
-        out[:, k] = np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], (u * w).sum(axis=1))
-    return out
-
-
 def angle_defect(mesh: TileMesh, group: GroupSpec | str, V) -> float:
     """Largest deviation of an orbifold point's total angle from the one it must have.
 
@@ -183,11 +120,8 @@ def angle_defect(mesh: TileMesh, group: GroupSpec | str, V) -> float:
     integer multiple of the required one (the fan closes): a defect of 0 means the map
     wraps once around every vertex, i.e. it is a local homeomorphism of the orbifold.
     """
-    from .embedding import tutte_system
-    from .groups.orbifold import corner_classes
-
     group = get_group(group)
-    V = _as_numpy(V)
+    V = as_numpy(V)
     per_mesh = _ANGLE_TARGETS.setdefault(mesh, {})
     if group.name not in per_mesh:
         roles = tutte_system(mesh, group).roles
@@ -202,8 +136,8 @@ def angle_defect(mesh: TileMesh, group: GroupSpec | str, V) -> float:
         sizes = np.array([len(p) for p in points])
         per_mesh[group.name] = (np.concatenate(points), np.cumsum(sizes) - sizes, target)
     ids, starts, target = per_mesh[group.name]
-    ang = np.bincount(mesh.faces.ravel(), weights=_triangle_angles(V, mesh.faces).ravel(),
-                      minlength=mesh.n_vertices)
+    angles = triangle_angles(V, mesh.faces, signed=True)
+    ang = np.bincount(mesh.faces.ravel(), weights=angles.ravel(), minlength=mesh.n_vertices)
     return float(np.abs(np.add.reduceat(ang[ids], starts) - target).max())
 
 
@@ -338,10 +272,9 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     copy moved on purpose); by default enough rings are used to cover the window, a
     box of the size of one lattice cell around the tile.
     """
-    from .embedding import tutte_system
 
     group = get_group(group)
-    V = _as_numpy(V)
+    V = as_numpy(V)
     if V.shape[0] != mesh.n_vertices:
         raise ValueError(f"V must have {mesh.n_vertices} rows for this mesh, got {V.shape[0]}")
     areas = signed_areas(V, mesh.faces)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._optional import require
+from .._optional import require
 
 
 def show_table(rows, columns) -> None:

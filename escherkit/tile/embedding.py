@@ -22,10 +22,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
-from .checks import MIN_AREA_RATIO, representable_margin
-from .groups import GroupSpec, get_group
-from .groups import isometry as iso
-from .groups.orbifold import CornerClass, corner_classes, translation_symmetries
+from ..groups import GroupSpec, get_group
+from ..groups import isometry as iso
+from ..groups.orbifold import CornerClass, corner_classes, translation_symmetries
+from .bounds import MIN_AREA_RATIO, representable_margin
 from .mesh import TileMesh
 
 W_MIN, W_SPAN = 0.05, 0.9
@@ -89,10 +89,10 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     ``std`` must be finite and >= 0, ``modes`` (plane waves per field) a positive int.
 
     The tile of the result is representable in float64: where the embedding of ``mesh``
-    (with ``laplacian``) would put a triangle below :data:`~escherkit.checks.MIN_AREA_RATIO`
+    (with ``laplacian``) would put a triangle below :data:`~escherkit.tile.checks.MIN_AREA_RATIO`
     of the mean (a directed Laplacian squeezes a strip of the mesh geometrically, by up
     to the weight ratio per edge: 19^30 over 30 edges) or stretch the tile beyond
-    :data:`~escherkit.checks.MAX_EXTENT_RATIO` times its size, the field is scaled down,
+    :data:`~escherkit.tile.checks.MAX_EXTENT_RATIO` times its size, the field is scaled down,
     close to the largest scale that keeps the tile within both bounds (its smallest
     triangle ends within a factor 1000 of the bound, or the scale within 1e-3; a few
     solves); the
@@ -160,8 +160,8 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
 
 def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
     """True when the tile of ``embedding`` (at ``theta``, default its own parameters) has
-    no triangle below :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean triangle and
-    is no more than :data:`~escherkit.checks.MAX_EXTENT_RATIO` times its size."""
+    no triangle below :data:`~escherkit.tile.checks.MIN_AREA_RATIO` of the mean triangle and
+    is no more than :data:`~escherkit.tile.checks.MAX_EXTENT_RATIO` times its size."""
     with torch.no_grad():
         V = embedding(theta)
     return representable_margin(embedding.mesh, V) >= MIN_AREA_RATIO
@@ -172,7 +172,7 @@ def safe_step(embedding, step, max_halvings: int = 10) -> float:
 
     The parameters of ``embedding`` (``theta`` and, for the balanced Laplacian, the
     potential) are remembered before the step; if the tile after it has a triangle below
-    :data:`~escherkit.checks.MIN_AREA_RATIO` of the mean, the step of these parameters is
+    :data:`~escherkit.tile.checks.MIN_AREA_RATIO` of the mean, the step of these parameters is
     halved, up to ``max_halvings`` times, then undone.  The exact theorem keeps every
     tile valid; this keeps the float64 tile valid too (a run cannot end on a tile that
     saving refuses).  Other parameters of the optimiser (texture) keep their full step.

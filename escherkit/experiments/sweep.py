@@ -35,10 +35,12 @@ import traceback
 import warnings
 from pathlib import Path
 
-from .atomic import atomic_write_text
-from .optimize import CHECKPOINT, OptimizeConfig
-from .runfolder import is_finished
-from .runs import load_run
+from .._optional import require
+from ..fit.optimize import CHECKPOINT, OptimizeConfig, optimize
+from ..fit.runs import load_run
+from ..io.atomic import atomic_open, atomic_write_text
+from ..io.runfolder import is_finished
+from .metrics import tile_metrics
 
 __all__ = ["expand", "load_metrics", "run_name", "sweep"]
 
@@ -178,8 +180,6 @@ def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None
     """
     import torch
 
-    from .metrics import tile_metrics
-    from .optimize import optimize
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -196,7 +196,7 @@ def _execute(config: dict, run_dir: str, want_metrics: bool, threads: int | None
     try:
         cfg = OptimizeConfig.from_dict(config)
         if is_finished(run):
-            result = load_run(run)  # escherkit.runs: tensors only, never pickle
+            result = load_run(run)  # escherkit.fit.runs: tensors only, never pickle
         else:
             result = optimize(cfg, out_dir=run, resume=(run / CHECKPOINT).is_file(),
                               progress=False, callback=callback)
@@ -236,7 +236,6 @@ def _scratch(root: Path, name: str) -> str:
 
 
 def _write_files(run: Path, files: dict) -> None:
-    from .atomic import atomic_open
 
     for rel, data in files.items():
         path = run / rel
@@ -531,7 +530,6 @@ def _run_ray(todo, runs, names, root, state, record, address, workers, resources
 
 
 def _write_results(root: Path, state: _State):
-    from ._optional import require
 
     pd = require("pandas", extra="cluster", purpose="the results table of a sweep")
 

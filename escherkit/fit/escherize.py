@@ -18,7 +18,7 @@ For one group the search runs in two stages (issue 8, items 3-6):
    used as a tile.  Edge parameters theta (weights in a wide range) are fitted so that the
    embedding's boundary follows the start (a vertex-wise loss, well conditioned), then
    theta and the lattice parameters minimise the differentiable procrustes distance to
-   the target (:func:`escherkit.outline.procrustes_loss`): every iterate is a valid tile
+   the target (:func:`escherkit.fit.outline.procrustes_loss`): every iterate is a valid tile
    (paper, Theorem 1), and a step costs one sparse factorisation and one adjoint solve.
 
 Several starts are refined (the better half of them simple boundaries: the closest
@@ -41,12 +41,22 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import torch
 
-from .checks import check_tile
-from .embedding import tutte_system, weight_range_bounds
-from .groups import get_group, group_names
-from .lattice import lattice_kind, lattice_matrix, n_lattice_params
-from .mesh import make_mesh
-from .outline import as_outline, procrustes_distance, procrustes_loss, resample_closed
+from ..groups import get_group, group_names
+from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
+from ..guidance.image_target import target_names
+from ..io.runfolder import RunLock, refuse_existing_run
+from ..tile.checks import check_tile
+from ..tile.embedding import OrbifoldTutte, tutte_system, weight_range_bounds
+from ..tile.mesh import _shape_corners, make_mesh
+from .optimize import OptimizeConfig, TileOptimizer, legacy_config, save_result
+from .outline import (
+    _shift_scores,
+    as_outline,
+    procrustes_align,
+    procrustes_distance,
+    procrustes_loss,
+    resample_closed,
+)
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "fit_optimizer", "global_starts", "save_fit", "shape_groups"]
@@ -113,7 +123,6 @@ class FitConfig:
         alike)."""
         if self.mesh_resolution is not None:
             return self.mesh_resolution
-        from .mesh import _shape_corners
 
         k = len(_shape_corners(get_group(group).corners))
         return max(3, round(self.boundary_vertices / k) + 1)
@@ -270,7 +279,6 @@ def _lattice_np(kind: str, p: np.ndarray) -> np.ndarray:
 def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> float:
     """Procrustes distance of the start x (b,2), deformed by its lattice map, to the
     target ``tw`` (n,2) (resampled, centred)."""
-    from .outline import _shift_scores
 
     A = _lattice_np(kind, _lattice_params_from(kind, L))
     u = resample_closed(x @ A.T, len(tw))
@@ -514,7 +522,6 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig) -> _Stage:
 
 
 def _refine_fit(stage: _Stage, cfg: FitConfig) -> FitResult:
-    from .embedding import OrbifoldTutte
 
     t0 = time.perf_counter() - stage.seconds
     g, target, mesh, space, kind, starts = (stage.group, stage.target, stage.mesh,
@@ -592,7 +599,6 @@ def _refine_fit(stage: _Stage, cfg: FitConfig) -> FitResult:
                     V.numpy().copy(), start_dist)
     dist, theta, lat, V, start_dist = best
     report = check_tile(mesh, g, V)
-    from .outline import procrustes_align
 
     A = lattice_matrix(g, lat).numpy()
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
@@ -650,7 +656,6 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
 
 # ------------------------------------------------------------------------- run folders
 def _is_picture(target) -> bool:
-    from .guidance.image_target import target_names
 
     if not isinstance(target, (str, Path)):
         return False
@@ -665,7 +670,6 @@ def fit_optimizer(fit: FitResult, target=None, texture_steps: int = 0, render_si
     ``texture_steps`` steps by the image guidance with the shape held (only the texture
     moves); otherwise, or with 0 steps, the texture is a flat ``grey``.
     """
-    from .optimize import OptimizeConfig, TileOptimizer
 
     picture = _is_picture(target) and texture_steps > 0
     spec = {"kind": "image", "target": str(target)} if picture else \
@@ -700,22 +704,20 @@ class _FlatGuidance:
 def save_fit(fit: FitResult, out_dir, target=None, table=None, texture_steps: int = 40,
              render_size: int = 128, texture_size: int = 128, tiling_size: int = 1024,
              extra: dict | None = None, overwrite: bool = False):
-    """Write ``fit`` as a normal run folder (see :func:`escherkit.optimize`; loadable with
+    """Write ``fit`` as a normal run folder (see :func:`escherkit.fit.optimize`; loadable with
     :func:`escherkit.load_run`), with the fit's numbers and the table of every group
-    tried in result.json.  Like :func:`escherkit.optimize` it holds the folder's lock,
+    tried in result.json.  Like :func:`escherkit.fit.optimize` it holds the folder's lock,
     refuses a folder that holds a run unless ``overwrite``, and never overwrites a
     ``config.json`` that escherkit did not write."""
-    from .optimize import save_result
-    from .runfolder import RunLock, refuse_existing_run
 
     out_dir = Path(out_dir)
-    refuse_existing_run(out_dir, overwrite)
+    refuse_existing_run(out_dir, overwrite, legacy_config)
     out_dir.mkdir(parents=True, exist_ok=True)
     fields = {"procrustes_distance": fit.distance, "group": fit.group,
               "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
               "target": None if not isinstance(target, (str, Path)) else str(target),
               "groups_tried": table or [], **(extra or {})}
     with RunLock(out_dir), single_thread():
-        refuse_existing_run(out_dir, overwrite)  # again, now that the folder is ours
+        refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that the folder is ours
         opt = fit_optimizer(fit, target, texture_steps, render_size, texture_size)
         return save_result(opt, out_dir, tiling_size=tiling_size, extra=fields)

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..guidance.image_target import TARGETS_DIR, load_target, target_names
+
 __all__ = [
     "as_outline", "load_outline", "procrustes_align", "procrustes_distance",
     "procrustes_loss", "resample_closed", "signed_area", "simplify_outline",
@@ -207,7 +209,6 @@ def _mask_outline(mask: np.ndarray, source: str) -> np.ndarray:
 
 def _png_outline(path) -> np.ndarray:
     """Outer contour of the mask that the image guidance uses for the same picture."""
-    from .guidance.image_target import load_target
 
     try:
         _, mask = load_target(path)
@@ -279,7 +280,6 @@ def load_outline(target) -> np.ndarray:
     """
     if not isinstance(target, (str, Path)):
         return as_outline(target, "target", check_simple=True)
-    from .guidance.image_target import TARGETS_DIR, target_names
 
     path = Path(target)
     if not path.exists():

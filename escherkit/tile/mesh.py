@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .groups import GroupSpec, get_group
+from ..groups import GroupSpec, get_group
 
 MIN_RESOLUTION = 3
 #: Largest ``resolution`` make_mesh accepts (hexagonal tiles then have about 200k faces

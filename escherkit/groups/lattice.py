@@ -26,7 +26,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .groups import GroupSpec, get_group
+from .registry import get_group
+from .spec import GroupSpec
 
 KINDS = ("similarity", "stretch", "none")
 

@@ -25,10 +25,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .checks import tile_copies
-from .groups import GroupSpec, get_group
-from .mesh import TileMesh
-from .render import Camera, boundary_edges, coverage, render_tiles
+from ..groups import GroupSpec, get_group
+from ..render import Camera, boundary_edges, coverage, render_tiles
+from ..tile.checks import tile_copies
+from ..tile.mesh import TileMesh
 
 #: Muted pastels in the spirit of Escher's coloured tessellations (sRGB hex).
 PALETTE = (

@@ -4,7 +4,7 @@ Paper, Sec. 3.4 and Implementation details.  One step:
 
 1. ``V = OrbifoldTutte(theta) @ A.T`` - a valid tile (float64): the embedding in the
    group's canonical frame, mapped by the lattice map ``A = lattice_matrix(group, p)``
-   (the identity unless ``config.lattice``; see :mod:`escherkit.lattice`).
+   (the identity unless ``config.lattice``; see :mod:`escherkit.groups.lattice`).
 2. Cameras: the tile framed with its global rotation ``phi`` (SDS: the bounding box fills
    the image, plus a random similarity per batch item; image targets: a fixed window in
    which the target's mask has the tile's area).
@@ -35,15 +35,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .atomic import atomic_torch_save, atomic_write_text
-from .checks import TileReport, check_tile, tile_copies
-from .embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
-from .groups import get_group
-from .groups import isometry as iso
-from .lattice import lattice_matrix, n_lattice_params
-from .mesh import MAX_RESOLUTION, make_mesh
-from .render import Camera, frame_tile, random_similarity, render_tiles
-from .runfolder import (
+from ..groups import get_group
+from ..groups import isometry as iso
+from ..groups.lattice import lattice_matrix, n_lattice_params
+from ..guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
+from ..guidance.image_target import target_names
+from ..io.atomic import atomic_torch_save, atomic_write_text
+from ..io.runfolder import (
     RunExistsError,
     RunFolderError,
     RunLock,
@@ -53,6 +51,13 @@ from .runfolder import (
     mark_incomplete,
     read_config_dict,
 )
+from ..pictures.export import png_bytes, save_obj, save_png, save_tiling_svg
+from ..pictures.tiling import render_tile_image, tiling_image
+from ..render import Camera, frame_tile, random_similarity, render_tiles
+from ..tile.checks import TileReport, check_tile, tile_copies
+from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
+from ..tile.mesh import MAX_RESOLUTION, make_mesh
+from .outline import load_outline, procrustes_loss, resample_closed
 
 CHECKPOINT = "checkpoint.pt"
 #: What a checkpoint holds (plain types and tensors only: it loads with weights_only=True).
@@ -61,7 +66,7 @@ CHECKPOINT_KEYS = ("step", "theta", "phi", "texture_logits", "optimizer", "gener
 #: Keys of ``OptimizeConfig.guidance`` for the outline term beside any guidance:
 #: ``"outline"`` a target outline (PNG, SVG, polygon text or shipped name), ``"outline_weight"``
 #: its weight (default 1): the procrustes distance of the tile's boundary to it
-#: (:func:`escherkit.outline.procrustes_loss`, no rendering).
+#: (:func:`escherkit.fit.outline.procrustes_loss`, no rendering).
 OUTLINE_KEYS = ("outline", "outline_weight")
 #: Guidance kinds with a target picture: rendered in a fixed window scaled to its mask.
 TARGET_KINDS = ("image", "composite")
@@ -127,7 +132,6 @@ def _check_guidance_spec(spec, check_files: bool) -> None:
             raise ValueError(f"guidance {kind!r} needs a 'target': a shipped target name or "
                              f"an image file, got {target!r}")
         if check_files:
-            from .guidance.image_target import target_names
 
             if os.fspath(target) not in target_names() and not \
                     Path(target).expanduser().is_file():
@@ -265,9 +269,15 @@ class OptimizeConfig:
         return {k: (a[k], b[k]) for k in a if k not in ignore and a[k] != b[k]}
 
 
+def legacy_config(config_dict: dict) -> None:
+    """Raise ``TypeError``/``ValueError`` unless ``config_dict`` is an escherkit config (for
+    a config.json written before the run-folder format key; see
+    :func:`escherkit.io.runfolder.read_config_dict`)."""
+    OptimizeConfig.from_dict(config_dict, check_files=False)
+
+
 def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = None):
     """Build the guidance that ``spec`` (``OptimizeConfig.guidance``) describes."""
-    from .guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
 
     spec = {k: v for k, v in spec.items() if k not in OUTLINE_KEYS}
     kind = spec.pop("kind")
@@ -379,7 +389,6 @@ class TileOptimizer:
         self.sym_maps = symmetry_maps(self.group) if cfg.internal_symmetry else None
         self.outline_target = None
         if cfg.guidance.get("outline") is not None:
-            from .outline import load_outline, resample_closed
 
             W = torch.from_numpy(resample_closed(load_outline(cfg.guidance["outline"]), 120))
             self.outline_target = W - W.mean(0)
@@ -534,7 +543,6 @@ class TileOptimizer:
             losses.append(o.loss)
             diag.update(o.diagnostics)
         if self.outline_target is not None:
-            from .outline import procrustes_loss
 
             d, _ = procrustes_loss(V.cpu()[torch.from_numpy(self.mesh.boundary_loop)],
                                    self.outline_target)
@@ -657,8 +665,6 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
                 extra: dict | None = None) -> OptimizeResult:
     """Write the run's results into ``run_dir`` and return them (``extra``: more entries
     for result.json)."""
-    from .export import save_obj, save_png, save_tiling_svg
-    from .tiling import render_tile_image, tiling_image
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -745,7 +751,7 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
 
     A KeyboardInterrupt saves a checkpoint (when ``out_dir`` is set) before it stops.
 
-    Run folders are data (:mod:`escherkit.runfolder`): the checkpoint loads with
+    Run folders are data (:mod:`escherkit.io.runfolder`): the checkpoint loads with
     ``torch.load(weights_only=True)`` (a crafted or corrupt file is refused with
     RunFolderError), a second run writing into the same ``out_dir`` at the same time is
     refused (the lock ``.escherkit.lock``; one left by a dead process is taken over),
@@ -778,7 +784,7 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
 
 def load_checkpoint(path) -> dict:
     """The state dict saved in a checkpoint.pt, read safely (see
-    :func:`escherkit.runfolder.load_pt`: no code runs; RunFolderError for a corrupt,
+    :func:`escherkit.io.runfolder.load_pt`: no code runs; RunFolderError for a corrupt,
     truncated or crafted file)."""
     state = load_pt(path, "checkpoint", required=CHECKPOINT_KEYS)
     if not isinstance(state["config"], dict):
@@ -791,7 +797,7 @@ def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite:
     """Resume from, or start afresh in, ``run_dir`` (held under its lock)."""
     config = opt.config
     ckpt = run_dir / CHECKPOINT
-    read_config_dict(run_dir)  # refuses a config.json that escherkit did not write
+    read_config_dict(run_dir, legacy_config)  # refuses a config.json that escherkit did not write
     if resume:
         if not ckpt.exists():
             raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}")
@@ -879,8 +885,6 @@ class LiveView:
     def update(self) -> None:
         if self.widget is None:
             return
-        from .export import png_bytes
-        from .tiling import tiling_image
 
         opt = self.opt
         with torch.no_grad():

@@ -11,8 +11,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from .checks import _as_numpy
-from .groups import isometry as iso
+from ..groups import isometry as iso
+from .bounds import as_numpy
+from .embedding import WEIGHT_RANGE, theta_from_weights, weight_range_bounds
 
 _EPS = 1e-9
 
@@ -39,7 +40,7 @@ def reproducing_weights(system, V) -> tuple[np.ndarray, list[np.ndarray]]:
     Returns the weights and the groups of edges that share one equation (each group may
     be rescaled by any positive factor without changing the solution).
     """
-    V = _as_numpy(V)
+    V = as_numpy(V)
     mesh, roles = system.mesh, system.roles
     dst = mesh.edges[:, 1]
     ptr = system._out_ptr
@@ -89,7 +90,7 @@ def harmonic_matrix(system, V) -> sp.csr_matrix:
     """(R, E) ``M`` with ``M @ w = 0`` iff positions V (n,2) solve the harmonic equations of
     ``system`` for weights ``w`` (one row per harmonic equation; ``V`` must satisfy the
     boundary conditions, and then ``system.solve(w) == V`` for any such ``w``)."""
-    x = _as_numpy(V).reshape(-1)
+    x = as_numpy(V).reshape(-1)
     nnz = len(system.rows)
     G = sp.csr_matrix((x[system.cols], (system.rows, np.arange(nnz))), shape=(2 * system.n, nnz))
     keep = np.ones(2 * system.n, dtype=bool)
@@ -120,7 +121,6 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
     ``[low, high]`` that the vertex's equation accepts; ValueError ("needs weights beyond
     the range") only when that program is infeasible.
     """
-    from .embedding import WEIGHT_RANGE, theta_from_weights, weight_range_bounds
 
     weight_range = WEIGHT_RANGE if weight_range is None else weight_range
     lo, span = weight_range_bounds(weight_range)
@@ -170,7 +170,7 @@ def symmetric_weights(system, V):
 
 def balanced_weights(system, V, circulation):
     """Balanced drift-free weights for V: ``w >= 1`` with ``w - w_reverse = 2 C phi``
-    (``C`` = ``circulation``, see :func:`escherkit.embedding.circulation_matrix``), from a
+    (``C`` = ``circulation``, see :func:`escherkit.tile.embedding.circulation_matrix``), from a
     linear program.  Returns ``(w, phi)`` or ``None`` when there are none."""
     M = harmonic_matrix(system, V)
     E, F = circulation.shape

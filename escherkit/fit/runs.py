@@ -1,4 +1,4 @@
-"""Loading a finished run folder (written by :func:`escherkit.optimize` or the CLI).
+"""Loading a finished run folder (written by :func:`escherkit.fit.optimize` or the CLI).
 
     run = ek.load_run("runs/bird")
     ek.check_tile(run.mesh, run.group, run.V).ok
@@ -19,9 +19,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .groups import GroupSpec, get_group
-from .mesh import TileMesh, make_mesh
-from .runfolder import RUN_FILES
+from ..groups import GroupSpec, get_group
+from ..groups.lattice import lattice_matrix, n_lattice_params
+from ..io.runfolder import INCOMPLETE, RUN_FILES, load_pt, read_config_dict
+from ..tile.checks import check_tile
+from ..tile.embedding import OrbifoldTutte
+from ..tile.mesh import TileMesh, make_mesh
+from .optimize import OptimizeConfig, legacy_config
 
 
 @dataclass(eq=False)
@@ -74,13 +78,12 @@ class Run:
 
     @cached_property
     def report(self):
-        from .checks import check_tile
 
         return check_tile(self.mesh, self.group, self.V)
 
 
 def read_obj_vertices(path) -> tuple[np.ndarray, np.ndarray]:
-    """``(V, F)`` of an OBJ written by :func:`escherkit.export.save_obj`: (n, 2) float64
+    """``(V, F)`` of an OBJ written by :func:`escherkit.pictures.export.save_obj`: (n, 2) float64
     positions (x, y) and (m, 3) int64 faces (0-based, vertex indices only)."""
     V, F = [], []
     for k, ln in enumerate(Path(path).read_text(encoding="utf-8").splitlines()):
@@ -102,7 +105,7 @@ def load_run(run_dir) -> Run:
     Parameters
     ----------
     run_dir : str or Path
-        A folder written by :func:`escherkit.optimize` (``out_dir``) or by the
+        A folder written by :func:`escherkit.fit.optimize` (``out_dir``) or by the
         ``escherkit generate`` / ``escherize`` commands, after the run finished.
 
     Returns
@@ -121,15 +124,11 @@ def load_run(run_dir) -> Run:
         For files that do not fit together (another mesh size, a tile that the saved
         parameters do not reproduce, parameters of the wrong shape).
     """
-    from .embedding import OrbifoldTutte
-    from .lattice import lattice_matrix, n_lattice_params
-    from .optimize import OptimizeConfig
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run_dir: expected a run folder, got {str(run_dir)!r} "
                                 "(no such folder)")
-    from .runfolder import INCOMPLETE, load_pt, read_config_dict
 
     missing = [f for f in RUN_FILES if not (run_dir / f).is_file()]
     if (run_dir / INCOMPLETE).exists():
@@ -141,7 +140,8 @@ def load_run(run_dir) -> Run:
         raise FileNotFoundError(f"{run_dir} is not a finished run: expected "
                                 f"{', '.join(RUN_FILES)}, missing {', '.join(missing)}{hint}")
     try:
-        config = OptimizeConfig.from_dict(read_config_dict(run_dir), check_files=False)
+        config = OptimizeConfig.from_dict(read_config_dict(run_dir, legacy_config),
+                                          check_files=False)
         result = json.loads((run_dir / "result.json").read_text())
     except json.JSONDecodeError as err:
         raise ValueError(f"{run_dir}: config.json or result.json is not valid JSON ({err})"

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ._optional import require
-from .atomic import atomic_open, atomic_path
-from .checks import signed_areas, tile_copies
-from .groups import GroupSpec, get_group
-from .mesh import TileMesh
+from .._optional import require
+from ..groups import GroupSpec, get_group
+from ..io.atomic import atomic_open, atomic_path
+from ..tile.checks import signed_areas, tile_copies
+from ..tile.mesh import TileMesh
 from .tiling import (
     INK,
     TileImage,
@@ -141,14 +141,14 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
     tile_png : None, str or Path, (h, w, 3 or 4) array, or TileImage
         The tile's picture.  Its edges span ``tile_extent`` ``(xmin, xmax, ymin, ymax)``
         in the tile frame (row 0 at ``ymax``); by default the bounding box of ``V``
-        (a :class:`~escherkit.tiling.TileImage` knows its own extent).
+        (a :class:`~escherkit.pictures.tiling.TileImage` knows its own extent).
     phi : float
         Global rotation in radians.
     rings : int
         Rings of lattice cells of copies (:func:`escherkit.tile_copies`).
     colouring : {"proper", "orientation", "random", "none"}
-        Fill tints (:func:`escherkit.tiling.copy_colours`; "proper": neighbouring copies
-        differ, :func:`escherkit.tiling.colour_copies`); "none": no fill.  Each
+        Fill tints (:func:`escherkit.pictures.tiling.copy_colours`; "proper": neighbouring copies
+        differ, :func:`escherkit.pictures.tiling.colour_copies`); "none": no fill.  Each
         ``<path>`` carries the classes ``orientation-<class>`` and ``colour-<index>``.
     palette : sequence of colours, optional
         By default the Escher palette of the colouring (see ``copy_colours``).
@@ -470,7 +470,7 @@ def tiling_pieces(mesh: TileMesh, V, group: GroupSpec | str, n_pieces: int = 6,
     -------
     list of pyvista.PolyData
         ``field_data["orientation"]`` holds each piece's orientation class
-        (:func:`escherkit.tiling.orientation_classes`), ``field_data["colour"]`` its
+        (:func:`escherkit.pictures.tiling.orientation_classes`), ``field_data["colour"]`` its
         colour in the proper colouring (:func:`escherkit.colour_copies`: pieces that touch
         along a side differ), ``field_data["copy"]`` its (2, 3)
         map as shown, ``R(phi) [A | t]``, in the tile's units.

@@ -1,0 +1,6 @@
+"""Wing ``io``: run folders on disk, written so that nothing half-written is left.
+
+Owns atomic writes (``atomic``: temp file, then rename) and run folders (``runfolder``: the
+lock, the INCOMPLETE marker, weights-only loads, the format key). Imports no other wing
+(it knows no config schema: the ``fit`` wing hands in its parser where one is needed).
+"""
