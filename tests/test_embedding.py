@@ -280,7 +280,7 @@ def test_without_pymetis_auto_falls_back(monkeypatch):
 
 def test_bad_ordering_raises():
     mesh = ek.make_mesh("442", 4)
-    with pytest.raises(ValueError, match=r"ordering must be one of 'auto'.*got 'amd'"):
+    with pytest.raises(ValueError, match=r"ordering: expected one of 'auto'.*got 'amd'"):
         ek.TutteSystem(mesh, "442", ordering="amd")
 
 

@@ -113,78 +113,14 @@ def build_tiny_sd(path, seed: int = 0, sample_size: int = 16) -> Path:
     """
     require("diffusers", extra="sds", purpose="build_tiny_sd")
     require("transformers", extra="sds", purpose="build_tiny_sd")
-    from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
-
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
-
-    # 1. Tokenizer: vocab.json + merges.txt written here, then loaded and saved back
-    #    so that the folder also holds the tokenizer's own config files.
-    vocab, merges = _tiny_vocab()
-    tok_dir = root / "tokenizer"
-    tok_dir.mkdir(exist_ok=True)
-    (tok_dir / "vocab.json").write_text(json.dumps(vocab, ensure_ascii=False), encoding="utf-8")
-    (tok_dir / "merges.txt").write_text(
-        "#version: 0.2\n" + "\n".join(merges) + "\n", encoding="utf-8"
-    )
-    tokenizer = CLIPTokenizer.from_pretrained(tok_dir, model_max_length=77)
-    tokenizer.save_pretrained(tok_dir)
-
-    # 2. Models, initialised from one seed in a fixed order.
-    with torch.random.fork_rng(devices=[]):
+    vocab = _write_tokenizer(root / "tokenizer")  # 1. the tokenizer
+    with torch.random.fork_rng(devices=[]):  # 2. models, from one seed in a fixed order
         torch.manual_seed(seed)
-        text_encoder = CLIPTextModel(
-            CLIPTextConfig(
-                vocab_size=len(vocab),
-                hidden_size=32,
-                intermediate_size=37,
-                num_hidden_layers=2,
-                num_attention_heads=4,
-                max_position_embeddings=77,
-                projection_dim=32,
-                bos_token_id=vocab[_BOS],
-                eos_token_id=vocab[_EOS],
-                pad_token_id=vocab[_EOS],
-            )
-        )
-        unet = UNet2DConditionModel(
-            sample_size=sample_size,
-            in_channels=4,
-            out_channels=4,
-            block_out_channels=(32, 64),
-            layers_per_block=1,
-            down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
-            up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-            cross_attention_dim=32,
-            attention_head_dim=8,
-            norm_num_groups=32,
-        )
-        vae = AutoencoderKL(
-            in_channels=3,
-            out_channels=3,
-            down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
-            up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"),
-            block_out_channels=(32, 64),
-            layers_per_block=1,
-            latent_channels=4,
-            norm_num_groups=32,
-            sample_size=2 * sample_size,
-        )
-    scheduler = DDPMScheduler(
-        num_train_timesteps=1000,
-        beta_start=0.00085,
-        beta_end=0.012,
-        beta_schedule="scaled_linear",
-        clip_sample=False,
-        prediction_type="epsilon",
-    )
-
-    # 3. Save in the hub layout.
-    text_encoder.save_pretrained(root / "text_encoder")
-    unet.save_pretrained(root / "unet")
-    vae.save_pretrained(root / "vae")
-    scheduler.save_pretrained(root / "scheduler")
+        models = _tiny_models(vocab, sample_size)
+    for name, model in models.items():  # 3. saved in the hub layout
+        model.save_pretrained(root / name)
     index = {
         "_class_name": "StableDiffusionPipeline",
         "_diffusers_version": _diffusers_version(),
@@ -199,6 +135,49 @@ def build_tiny_sd(path, seed: int = 0, sample_size: int = 16) -> Path:
     }
     (root / "model_index.json").write_text(json.dumps(index, indent=2), encoding="utf-8")
     return root
+
+
+def _write_tokenizer(tok_dir: Path) -> dict:
+    """vocab.json + merges.txt written here, then loaded and saved back so that the folder
+    also holds the tokenizer's own config files; returns the vocabulary."""
+    from transformers import CLIPTokenizer
+
+    vocab, merges = _tiny_vocab()
+    tok_dir.mkdir(exist_ok=True)
+    (tok_dir / "vocab.json").write_text(json.dumps(vocab, ensure_ascii=False), encoding="utf-8")
+    (tok_dir / "merges.txt").write_text(
+        "#version: 0.2\n" + "\n".join(merges) + "\n", encoding="utf-8"
+    )
+    tokenizer = CLIPTokenizer.from_pretrained(tok_dir, model_max_length=77)
+    tokenizer.save_pretrained(tok_dir)
+    return vocab
+
+
+def _tiny_models(vocab: dict, sample_size: int) -> dict:
+    """The text encoder, UNet, VAE and scheduler, by their folder names (the order of
+    initialisation is fixed: the weights depend on it)."""
+    from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
+    from transformers import CLIPTextConfig, CLIPTextModel
+
+    text_encoder = CLIPTextModel(CLIPTextConfig(
+        vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=2,
+        num_attention_heads=4, max_position_embeddings=77, projection_dim=32,
+        bos_token_id=vocab[_BOS], eos_token_id=vocab[_EOS], pad_token_id=vocab[_EOS]))
+    unet = UNet2DConditionModel(
+        sample_size=sample_size, in_channels=4, out_channels=4, block_out_channels=(32, 64),
+        layers_per_block=1, down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
+        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"), cross_attention_dim=32,
+        attention_head_dim=8, norm_num_groups=32)
+    vae = AutoencoderKL(
+        in_channels=3, out_channels=3,
+        down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
+        up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"), block_out_channels=(32, 64),
+        layers_per_block=1, latent_channels=4, norm_num_groups=32,
+        sample_size=2 * sample_size)
+    scheduler = DDPMScheduler(
+        num_train_timesteps=1000, beta_start=0.00085, beta_end=0.012,
+        beta_schedule="scaled_linear", clip_sample=False, prediction_type="epsilon")
+    return {"text_encoder": text_encoder, "unet": unet, "vae": vae, "scheduler": scheduler}
 
 
 def _diffusers_version() -> str:

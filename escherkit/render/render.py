@@ -150,6 +150,26 @@ def render_tiles(
         ``image`` (B, C, H, W) and ``alpha`` (B, 1, H, W) in the dtype of ``V``, and
         ``tri_id`` (B, H, W) int64.
     """
+    V, faces, uv, tex, height, width, bsz = _checked_inputs(V, faces, uv, texture, cameras,
+                                                            height, width, backend)
+    n = V.shape[1]
+    verts_px = cameras.to_pixels(V, height, width).expand(bsz, n, 2)  # step 1
+    if backend == "torch":  # step 2
+        tri_id = rasterize_ids(verts_px, faces, height, width)
+    else:
+        tri_id = _rasterize_ids_nvdiffrast(verts_px, faces, height, width)
+    alpha, fringe = coverage(verts_px, faces, height, width, edges=boundary_edges(faces))
+    filled = torch.where(tri_id >= 0, tri_id, fringe)  # step 3
+    uv_px, lod = _pixel_uv(verts_px, faces, uv, tuple(tex.shape[-2:]), filled)  # step 4
+    colour = sample_texture(tex, uv_px, lod=lod, filter_mode=filter_mode)
+    bg = _background(background, bsz, tex.shape[1], height, width, colour)  # step 5
+    image = alpha * colour + (1.0 - alpha) * bg
+    return RenderOutput(image=image, alpha=alpha, tri_id=tri_id)
+
+
+def _checked_inputs(V, faces, uv, texture, cameras, height, width, backend):
+    """render_tiles' arguments as tensors of one dtype and device, with the batch size B;
+    ValueError naming the argument for anything else."""
     if not isinstance(V, Tensor):
         V = torch.as_tensor(V)
     V = batched_vertices(V, "V")
@@ -171,30 +191,22 @@ def render_tiles(
     if bsz * height * width > MAX_BATCH_PIXELS:
         raise ValueError(f"batch x height x width: expected at most {MAX_BATCH_PIXELS} pixels "
                          f"in all, got {bsz} x {height} x {width}")
+    return V, faces, uv, tex, height, width, bsz
 
-    verts_px = cameras.to_pixels(V, height, width).expand(bsz, n, 2)  # step 1
-    if backend == "torch":  # step 2
-        tri_id = rasterize_ids(verts_px, faces, height, width)
-    else:
-        tri_id = _rasterize_ids_nvdiffrast(verts_px, faces, height, width)
-    alpha, fringe = coverage(verts_px, faces, height, width, edges=boundary_edges(faces))
-    filled = torch.where(tri_id >= 0, tri_id, fringe)  # step 3
 
-    table = face_uv_maps(verts_px, faces, uv, tuple(tex.shape[-2:]))  # step 4
-    index = filled.clamp(min=0) + (torch.arange(bsz, device=V.device) * faces.shape[0]).view(
-        bsz, 1, 1
-    )
+def _pixel_uv(verts_px, faces, uv, tex_size, filled):
+    """(B, H, W, 2) texture coordinates and (B, H, W) level of detail at every pixel centre,
+    from the affine pixel -> uv map of the face each pixel takes (``filled``)."""
+    bsz, height, width = filled.shape
+    table = face_uv_maps(verts_px, faces, uv, tex_size)
+    index = filled.clamp(min=0) + (torch.arange(bsz, device=filled.device)
+                                   * faces.shape[0]).view(bsz, 1, 1)
     per_pixel = table.reshape(-1, 9).index_select(0, index.reshape(-1))
     ox, oy, u0, v0, j00, j01, j10, j11, lod = per_pixel.unbind(1)  # one backward, not nine
-    centre = pixel_centres(height, width, V.dtype, V.device).expand(bsz, height, width, 2)
+    centre = pixel_centres(height, width, verts_px.dtype, verts_px.device).expand(
+        bsz, height, width, 2)
     dx = centre[..., 0].reshape(-1) - ox
     dy = centre[..., 1].reshape(-1) - oy
     u = u0 + j00 * dx + j01 * dy
     v = v0 + j10 * dx + j11 * dy
-    uv_px = torch.stack((u, v), dim=-1).view(bsz, height, width, 2)
-    lod = lod.view(bsz, height, width)
-    colour = sample_texture(tex, uv_px, lod=lod, filter_mode=filter_mode)
-
-    bg = _background(background, bsz, tex.shape[1], height, width, colour)  # step 5
-    image = alpha * colour + (1.0 - alpha) * bg
-    return RenderOutput(image=image, alpha=alpha, tri_id=tri_id)
+    return torch.stack((u, v), dim=-1).view(bsz, height, width, 2), lod.view(bsz, height, width)

@@ -99,33 +99,7 @@ def coverage(
 
     p0 = verts_px[:, edge[:, 0]].reshape(bsz * k, 2)  # step 1
     p1 = verts_px[:, edge[:, 1]].reshape(bsz * k, 2)
-    delta = p1 - p0
-    cuts_e = [torch.arange(bsz * k, device=device)] * 2  # the end points t = 0 and t = 1
-    cuts_t = [
-        torch.zeros(bsz * k, dtype=dtype, device=device),
-        torch.ones(bsz * k, dtype=dtype, device=device),
-    ]
-    for axis, size in ((0, width), (1, height)):
-        with torch.no_grad():
-            lo = torch.minimum(p0[:, axis], p1[:, axis]).detach()
-            hi = torch.maximum(p0[:, axis], p1[:, axis]).detach()
-            first = (torch.floor(lo) + 1).clamp(0, size + 1).long()
-            last = (torch.ceil(hi) - 1).clamp(-1, size).long()
-            count = (last - first + 1).clamp(min=0)
-            owner = torch.repeat_interleave(torch.arange(bsz * k, device=device), count)
-            start = torch.cumsum(count, 0) - count
-            line = first[owner] + torch.arange(owner.numel(), device=device) - start[owner]
-        denom = delta[owner, axis]
-        cuts_e.append(owner)
-        cuts_t.append((line.to(dtype) - p0[owner, axis]) / denom)
-    owner = torch.cat(cuts_e)
-    t = torch.cat(cuts_t).clamp(0.0, 1.0)
-    order = torch.argsort(owner.to(torch.float64) * 2.0 + t.detach().to(torch.float64))
-    owner, t = owner[order], t[order]
-    points = p0[owner] + t[:, None] * delta[owner]
-    same = owner[1:] == owner[:-1]
-    pa, pb, piece_edge = points[:-1][same], points[1:][same], owner[:-1][same]
-
+    pa, pb, piece_edge = _edge_pieces(p0, p1, height, width)
     with torch.no_grad():  # step 2
         mid = 0.5 * (pa + pb).detach()
         row = torch.floor(mid[:, 1]).long()
@@ -133,15 +107,7 @@ def coverage(
         keep = (row >= 0) & (row < height)
     pa, pb, piece_edge, row, col = pa[keep], pb[keep], piece_edge[keep], row[keep], col[keep]
     batch = torch.div(piece_edge, k, rounding_mode="floor")
-    cell = col.clamp(0, width - 1)
-    xa = pa[:, 0].clamp(0.0, float(width))
-    xb = pb[:, 0].clamp(0.0, float(width))
-    dy = pb[:, 1] - pa[:, 1]
-    local = 0.5 * (xa + xb) - cell.to(dtype)
-    base = (batch * height + row) * (width + 1) + cell
-    acc = torch.zeros(bsz * height * (width + 1), dtype=dtype, device=device)
-    acc = acc.index_add(0, base, dy * (1.0 - local)).index_add(0, base + 1, dy * local)
-    signed = acc.view(bsz, height, width + 1).cumsum(-1)[..., :width]
+    signed = _accumulate_rows(pa, pb, batch, row, col, bsz, height, width)
 
     with torch.no_grad():  # step 3
         tri = verts_px.detach()[:, faces]
@@ -153,3 +119,48 @@ def coverage(
         fringe.scatter_reduce_(0, at, edge_face[piece_edge[inside] % k], reduce="amax")
     alpha = (signed * orient).clamp(0.0, 1.0).unsqueeze(1)
     return alpha, fringe.view(bsz, height, width)
+
+
+def _edge_pieces(p0: Tensor, p1: Tensor, height: int, width: int):
+    """Step 1 of :func:`coverage`: the edges p0 -> p1 (E, 2) cut at every pixel-grid line
+    into pieces (pa, pb) (P, 2) that each lie in one pixel column and row, with the edge
+    each piece came from (P,). The cut points carry gradients to p0 and p1."""
+    dtype, device, count_e = p0.dtype, p0.device, p0.shape[0]
+    delta = p1 - p0
+    cuts_e = [torch.arange(count_e, device=device)] * 2  # the end points t = 0 and t = 1
+    cuts_t = [torch.zeros(count_e, dtype=dtype, device=device),
+              torch.ones(count_e, dtype=dtype, device=device)]
+    for axis, size in ((0, width), (1, height)):
+        with torch.no_grad():
+            lo = torch.minimum(p0[:, axis], p1[:, axis]).detach()
+            hi = torch.maximum(p0[:, axis], p1[:, axis]).detach()
+            first = (torch.floor(lo) + 1).clamp(0, size + 1).long()
+            last = (torch.ceil(hi) - 1).clamp(-1, size).long()
+            count = (last - first + 1).clamp(min=0)
+            owner = torch.repeat_interleave(torch.arange(count_e, device=device), count)
+            start = torch.cumsum(count, 0) - count
+            line = first[owner] + torch.arange(owner.numel(), device=device) - start[owner]
+        cuts_e.append(owner)
+        cuts_t.append((line.to(dtype) - p0[owner, axis]) / delta[owner, axis])
+    owner = torch.cat(cuts_e)
+    t = torch.cat(cuts_t).clamp(0.0, 1.0)
+    order = torch.argsort(owner.to(torch.float64) * 2.0 + t.detach().to(torch.float64))
+    owner, t = owner[order], t[order]
+    points = p0[owner] + t[:, None] * delta[owner]
+    same = owner[1:] == owner[:-1]
+    return points[:-1][same], points[1:][same], owner[:-1][same]
+
+
+def _accumulate_rows(pa, pb, batch, row, col, bsz: int, height: int, width: int) -> Tensor:
+    """Step 2 of :func:`coverage`: the signed area (B, H, W) that the pieces (pa, pb) in
+    cells (row, col) of image ``batch`` enclose with the right side of the image."""
+    dtype = pa.dtype
+    cell = col.clamp(0, width - 1)
+    xa = pa[:, 0].clamp(0.0, float(width))
+    xb = pb[:, 0].clamp(0.0, float(width))
+    dy = pb[:, 1] - pa[:, 1]
+    local = 0.5 * (xa + xb) - cell.to(dtype)
+    base = (batch * height + row) * (width + 1) + cell
+    acc = torch.zeros(bsz * height * (width + 1), dtype=dtype, device=pa.device)
+    acc = acc.index_add(0, base, dy * (1.0 - local)).index_add(0, base + 1, dy * local)
+    return acc.view(bsz, height, width + 1).cumsum(-1)[..., :width]

@@ -261,55 +261,30 @@ def vertex_roles(mesh: TileMesh, group: GroupSpec) -> VertexRoles:
     )
 
 
-class TutteSystem:
-    """The sparse system ``A(w) x = b`` of one mesh and group (assembled once).
+class _Equations:
+    """The rows of a :class:`TutteSystem` as they are assembled: constant entries
+    ``(row, col, value)`` that do not depend on the weights, and harmonic terms ``(row,
+    vertex, coefficients (2,))``, each standing for ``sum_j w_ij (v_j - v_i)`` of that
+    vertex dotted with the coefficients; and the right-hand side."""
 
-    Attributes
-    ----------
-    n : int
-        Number of vertices (the system has ``2n`` unknowns and rows).
-    n_edges : int
-        Number of directed edges, i.e. of weights.
-    constraint_rows : (r,) int64 ndarray
-        Rows that hold boundary conditions (they do not depend on ``w``).
+    def __init__(self, size: int):
+        self.rhs = np.zeros(size)
+        self.cr, self.cc, self.cv = [], [], []
+        self.hr, self.hv, self.hc = [], [], []
 
-    ``ordering`` picks the fill-reducing ordering of the sparse LU: ``"mmd"`` (SuperLU's
-    minimum degree on ``A + A^T``), ``"metis"`` (METIS nested dissection, needs pymetis)
-    or ``"auto"`` (default): nested dissection where it saves at least 20 % of the LU's
-    multiply-adds at the reference weights 0.5, else minimum degree
-    (:meth:`fill_ordering`).
-    """
+    def const(self, rows, cols, vals):
+        self.cr.append(np.asarray(rows).ravel())
+        self.cc.append(np.asarray(cols).ravel())
+        self.cv.append(np.broadcast_to(vals, np.shape(rows)).ravel().astype(np.float64))
 
-    def __init__(self, mesh: TileMesh, group: GroupSpec | str, ordering: str = "auto"):
-        group = get_group(group)
-        if group.is_deformed:
-            raise ValueError(f"TutteSystem needs the canonical group, got a deformed "
-                             f"{group.name}: use group.base and map positions by group.linear")
-        if ordering not in ORDERINGS:
-            raise ValueError(f"ordering must be one of {', '.join(map(repr, ORDERINGS))}, "
-                             f"got {ordering!r}")
-        self.ordering = ordering
-        self.mesh, self.group = mesh, group
-        self.roles = roles = vertex_roles(mesh, group)
-        n, E = mesh.n_vertices, mesh.n_edges
-        self.n, self.n_edges = n, E
-        src, dst = mesh.edges[:, 0], mesh.edges[:, 1]
-        self._out_ptr = np.searchsorted(src, np.arange(n + 1))
-        rhs = np.zeros(2 * n)
-        # constant entries (row, col, value) and weighted ones (row, col, edge, coef)
-        cr, cc, cv = [], [], []
-        hr, hv, hc = [], [], []  # harmonic terms: row, vertex, component coefficients (2,)
+    def harmonic(self, rows, verts, coef):
+        self.hr.append(np.asarray(rows))
+        self.hv.append(np.asarray(verts))
+        self.hc.append(np.asarray(coef, dtype=np.float64).reshape(-1, 2))
 
-        def const(rows, cols, vals):
-            cr.append(np.asarray(rows).ravel())
-            cc.append(np.asarray(cols).ravel())
-            cv.append(np.broadcast_to(vals, np.shape(rows)).ravel().astype(np.float64))
-
-        def harmonic(rows, verts, coef):
-            hr.append(np.asarray(rows))
-            hv.append(np.asarray(verts))
-            hc.append(np.asarray(coef, dtype=np.float64).reshape(-1, 2))
-
+    def vertex_equations(self, roles: VertexRoles) -> None:
+        """Steps 1-4: interior, fixed, mirror and paired vertices."""
+        const, harmonic, rhs = self.const, self.harmonic, self.rhs
         ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
         # 1. interior vertices: sum_j w_ij (v_j - v_i) = 0, per coordinate
         i = roles.interior
@@ -339,10 +314,14 @@ class TutteSystem:
                 rhs[2 * b + c] = t[:, c]
                 harmonic(2 * a + c, a, np.tile(np.eye(2)[c], (len(a), 1)))
                 harmonic(2 * a + c, b, M[:, :, c])
-        # 5. regular corner classes: members follow the representative r by their
-        #    isometry; r obeys the glued harmonic equation sum_m M_m^T L_m = 0 (its
-        #    tangential part on a mirror), except along translation symmetries of the
-        #    group, where the first class is pinned (the gauge)
+
+    def corner_class_equations(self, mesh: TileMesh, group: GroupSpec,
+                               roles: VertexRoles) -> None:
+        """Step 5: regular corner classes. Members follow the representative r by their
+        isometry; r obeys the glued harmonic equation sum_m M_m^T L_m = 0 (its tangential
+        part on a mirror), except along translation symmetries of the group, where the
+        first class is pinned (the gauge)."""
+        const, harmonic, rhs = self.const, self.harmonic, self.rhs
         for ci, klass in enumerate(roles.regular):
             r = klass.members[0]
             for m, g in zip(klass.members[1:], klass.isometries[1:]):
@@ -372,27 +351,72 @@ class TutteSystem:
                 else:
                     for m, g in zip(klass.members, klass.isometries):
                         harmonic([row], [m], g[:, :2] @ u)
+
+
+def _weighted_terms(hr, hv, hc, out_ptr, src, dst):
+    """The harmonic terms expanded over the outgoing edges of their vertex: entries
+    ``(row, col, edge, coef)`` of ``A(w)``, each ``coef * w[edge]``."""
+    hr, hv, hc = np.concatenate(hr), np.concatenate(hv), np.concatenate(hc)
+    deg = out_ptr[hv + 1] - out_ptr[hv]
+    term = np.repeat(np.arange(len(hv)), deg)
+    start = np.repeat(out_ptr[hv], deg)
+    e = start + (np.arange(len(term)) - np.repeat(np.cumsum(deg) - deg, deg))
+    wr, wc, we, wv = [], [], [], []
+    for dcomp in range(2):
+        coef = hc[term, dcomp]
+        keep = coef != 0
+        r, ee, cf = hr[term][keep], e[keep], coef[keep]
+        wr += [r, r]
+        wc += [2 * dst[ee] + dcomp, 2 * src[ee] + dcomp]
+        we += [ee, ee]
+        wv += [cf, -cf]
+    return tuple(map(np.concatenate, (wr, wc, we, wv)))
+
+
+class TutteSystem:
+    """The sparse system ``A(w) x = b`` of one mesh and group (assembled once).
+
+    Attributes
+    ----------
+    n : int
+        Number of vertices (the system has ``2n`` unknowns and rows).
+    n_edges : int
+        Number of directed edges, i.e. of weights.
+    constraint_rows : (r,) int64 ndarray
+        Rows that hold boundary conditions (they do not depend on ``w``).
+
+    ``ordering`` picks the fill-reducing ordering of the sparse LU: ``"mmd"`` (SuperLU's
+    minimum degree on ``A + A^T``), ``"metis"`` (METIS nested dissection, needs pymetis)
+    or ``"auto"`` (default): nested dissection where it saves at least 20 % of the LU's
+    multiply-adds at the reference weights 0.5, else minimum degree
+    (:meth:`fill_ordering`).
+    """
+
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, ordering: str = "auto"):
+        group = get_group(group)
+        if group.is_deformed:
+            raise ValueError(f"TutteSystem needs the canonical group, got a deformed "
+                             f"{group.name}: use group.base and map positions by group.linear")
+        if ordering not in ORDERINGS:
+            raise ValueError(f"ordering: expected one of {', '.join(map(repr, ORDERINGS))}, "
+                             f"got {ordering!r}")
+        self.ordering = ordering
+        self.mesh, self.group = mesh, group
+        self.roles = roles = vertex_roles(mesh, group)
+        n, E = mesh.n_vertices, mesh.n_edges
+        self.n, self.n_edges = n, E
+        src, dst = mesh.edges[:, 0], mesh.edges[:, 1]
+        self._out_ptr = np.searchsorted(src, np.arange(n + 1))
+        eq = _Equations(2 * n)
+        eq.vertex_equations(roles)  # steps 1-4
+        eq.corner_class_equations(mesh, group, roles)  # step 5
+        cr, hr, hv, hc, rhs = eq.cr, eq.hr, eq.hv, eq.hc, eq.rhs
         key = src * n + dst
         self.reverse = np.searchsorted(key, dst * n + src).astype(np.int64)
         self.constraint_rows = np.unique(np.concatenate(cr)) if cr else np.zeros(0, np.int64)
 
-        # expand harmonic terms over the outgoing edges of their vertex
-        hr, hv, hc = np.concatenate(hr), np.concatenate(hv), np.concatenate(hc)
-        deg = self._out_ptr[hv + 1] - self._out_ptr[hv]
-        term = np.repeat(np.arange(len(hv)), deg)
-        start = np.repeat(self._out_ptr[hv], deg)
-        e = start + (np.arange(len(term)) - np.repeat(np.cumsum(deg) - deg, deg))
-        wr, wc, we, wv = [], [], [], []
-        for dcomp in range(2):
-            coef = hc[term, dcomp]
-            keep = coef != 0
-            r, ee, cf = hr[term][keep], e[keep], coef[keep]
-            wr += [r, r]
-            wc += [2 * dst[ee] + dcomp, 2 * src[ee] + dcomp]
-            we += [ee, ee]
-            wv += [cf, -cf]
-        wr, wc, we, wv = map(np.concatenate, (wr, wc, we, wv))
-        cr, cc, cv = np.concatenate(cr), np.concatenate(cc), np.concatenate(cv)
+        wr, wc, we, wv = _weighted_terms(hr, hv, hc, self._out_ptr, src, dst)
+        cr, cc, cv = np.concatenate(eq.cr), np.concatenate(eq.cc), np.concatenate(eq.cv)
 
         # order each vertex's two equations so that its 2x2 diagonal block has a non-zero
         # diagonal (mirror and gauge rows may not); the factorisation then needs no
