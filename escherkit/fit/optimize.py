@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..groups import get_group
+from ..groups import GroupSpec, get_group
 from ..groups import isometry as iso
 from ..groups.lattice import lattice_matrix, n_lattice_params
 from ..guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
@@ -56,7 +56,7 @@ from ..pictures.tiling import render_tile_image, tiling_image
 from ..render import Camera, frame_tile, random_similarity, render_tiles
 from ..tile.checks import TileReport, check_tile, tile_copies
 from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
-from ..tile.mesh import MAX_RESOLUTION, make_mesh
+from ..tile.mesh import MAX_RESOLUTION, TileMesh, make_mesh
 from .outline import load_outline, procrustes_loss, resample_closed
 
 CHECKPOINT = "checkpoint.pt"
@@ -631,8 +631,8 @@ class OptimizeResult:
     the global rotation ``phi`` (radians) on top.
     """
 
-    mesh: object
-    group: object
+    mesh: TileMesh
+    group: GroupSpec
     V: np.ndarray
     phi: float
     theta: np.ndarray
