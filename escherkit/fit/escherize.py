@@ -31,31 +31,43 @@ whose starts come closest to the target (``FitConfig.refine_groups``).
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import time
+import weakref
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+import shapely
 import torch
+from threadpoolctl import threadpool_limits
 
 from ..groups import get_group, group_names
 from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
 from ..guidance.image_target import target_names
 from ..io.runfolder import RunLock, refuse_existing_run
 from ..tile.checks import check_tile
-from ..tile.embedding import OrbifoldTutte, tutte_system, weight_range_bounds
+from ..tile.embedding import (
+    circulation_matrix,
+    smooth_abs_width,
+    tutte_system,
+    weight_range_bounds,
+)
 from ..tile.mesh import _shape_corners, make_mesh
 from .optimize import OptimizeConfig, TileOptimizer, legacy_config, save_result
 from .outline import (
     _shift_scores,
     as_outline,
+    best_phase,
     procrustes_align,
     procrustes_distance,
-    procrustes_loss,
+    procrustes_value_grad,
+    resample_batch,
     resample_closed,
+    target_samples,
 )
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
@@ -76,8 +88,14 @@ class FitConfig:
     still valid (positive weights).
     ``starts``: global starts refined per group, the better half of them simple boundaries
     when ``simple_starts`` (see :func:`global_starts`).
-    ``refine_groups``: :func:`escherize_groups` refines only this many groups, those whose
-    global starts are closest to the target (0: every group).
+    ``refine_groups``: :func:`escherize_groups` explores only this many groups, those whose
+    global starts are closest to the target (0: every group); ``finish``: of their runs
+    only this many, the closest after the exploration, are refined to the end (0: the
+    best of each group).
+    ``rotations``: angles of the stretch axes tried, over [0, pi).  ``start_phases``:
+    sub-sample phases of the start scores (1: whole-sample shifts).
+    ``potential``: for the translation groups (balanced Laplacian) the face potential is
+    fitted with theta (rate ``lr_potential``), not only the symmetric weights.
     """
 
     boundary_vertices: int = 64
@@ -89,19 +107,24 @@ class FitConfig:
     match_vertices: int = 0
     simple_starts: bool = True
     refine_groups: int = 6
+    finish: int = 0
     starts: int = 4
     fit_steps: int = 60
     steps: int = 150
     explore_steps: int = 40
     lr: float = 0.15
     lr_lattice: float = 0.02
+    lr_potential: float = 0.02
     lr_end: float = 1.0
+    start_phases: int = 1
+    potential: bool = True
     weight_range: tuple = (0.005, 0.995)
     lattice: bool = True
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts"):
+        for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts",
+                     "start_phases"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
@@ -110,7 +133,7 @@ class FitConfig:
             raise ValueError(f"mesh_resolution must be None (from boundary_vertices) or an "
                              f"int >= 3, got {self.mesh_resolution!r}")
         for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
-                     "match_vertices", "refine_groups"):
+                     "match_vertices", "refine_groups", "finish"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {v!r}")
@@ -140,6 +163,8 @@ class FitResult:
     ``V`` (n,2) is in the group's canonical frame; the tile is ``V @ A.T`` for the lattice
     map ``A = lattice_matrix(group, lattice_params)``, a valid tile of
     ``get_group(group).deformed(A)``.  ``phi`` turns that tile to the target's orientation.
+    ``potential`` (F,): the face potential of the balanced Laplacian (the translation
+    groups; ``OrbifoldTutte(mesh, group).potential``), None for the other groups.
     """
 
     group: str
@@ -154,6 +179,7 @@ class FitResult:
     seconds: float
     config: FitConfig
     history: list = field(default_factory=list)
+    potential: np.ndarray | None = None
 
     @property
     def A(self) -> np.ndarray:
@@ -185,6 +211,24 @@ class BoundarySpace:
     def __post_init__(self):
         if self.Px0 is None:
             self.Px0 = self.project_out(self.x0)
+        # loop vertex k lies on the side from corner seg[k] to corner seg[k] + 1, at the
+        # fraction frac[k] of its rest arc length (for the corner placements, batched)
+        b, cp, rp = len(self.loop), self.corner_pos, self.rest_param
+        self.seg = np.zeros(b, dtype=np.int64)
+        self.frac = np.zeros(b)
+        for k in range(len(cp)):
+            i0, i1 = cp[k], cp[(k + 1) % len(cp)]
+            idx = np.arange(i0, i1 if i1 > i0 else b)
+            r1 = rp[i1] if i1 > i0 else 1.0
+            self.seg[idx] = k
+            self.frac[idx] = (rp[idx] - rp[i0]) / (r1 - rp[i0])
+        # the translations of the boundary that the constraints see (the others are free
+        # directions: a least-squares start takes none of them, as lstsq's minimum norm)
+        T = np.zeros((2 * b, 2))
+        T[0::2, 0], T[1::2, 1] = 1.0, 1.0
+        _, sv, vt = np.linalg.svd(self.project_out(T), full_matrices=False)
+        self.trans = T @ vt[sv > 1e-9 * math.sqrt(b)].T          # (2b, r) r <= 2
+        self.Ntrans = self.N.T @ self.trans                       # (d, r)
 
     def project_out(self, v: np.ndarray) -> np.ndarray:
         """Component of v (2b, ...) orthogonal to the free directions N."""
@@ -214,31 +258,42 @@ def boundary_space(mesh, group) -> BoundarySpace:
     return BoundarySpace(loop, x0, N, corner_pos, param)
 
 
+@functools.cache
+def _setup(group: str, resolution: int):
+    """``(mesh, space)`` of a group at a mesh resolution: made once per process (the mesh
+    keeps its Tutte system and fill-reducing ordering, the space its null space)."""
+    g = get_group(group)
+    mesh = make_mesh(g, resolution)
+    return mesh, boundary_space(mesh, g)
+
+
+_CIRCULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _circulation(mesh, group: str):
+    """The circulation matrix (E, F) of the balanced Laplacian on ``mesh``, made once per
+    mesh."""
+    if mesh not in _CIRCULATIONS:
+        _CIRCULATIONS[mesh] = circulation_matrix(mesh, group).tocsr()
+    return _CIRCULATIONS[mesh]
+
+
 def _target_at(Wd: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Points of the densely resampled closed outline Wd (M,2) at parameters t in R."""
+    """Points of the densely resampled closed outline Wd (M,2) at parameters t (any
+    shape) in R."""
     M = len(Wd)
     u = np.mod(t, 1.0) * M
     i = np.floor(u).astype(np.int64) % M
-    f = (u - np.floor(u))[:, None]
+    f = (u - np.floor(u))[..., None]
     return (1 - f) * Wd[i] + f * Wd[(i + 1) % M]
 
 
 def _params_from_corners(space: BoundarySpace, tau: np.ndarray) -> np.ndarray:
-    """Loop vertex parameters: corners at ``tau`` (increasing, span < 1), the vertices
-    between two corners spread by their rest arc length."""
-    b = len(space.loop)
-    cp = space.corner_pos
-    rp = space.rest_param
-    t = np.empty(b)
-    c = len(cp)
-    for k in range(c):
-        i0, i1 = cp[k], cp[(k + 1) % c]
-        idx = np.arange(i0, i1 if i1 > i0 else b)
-        r0 = rp[i0]
-        r1 = rp[i1] if i1 > i0 else 1.0
-        t0, t1 = tau[k], tau[k + 1] if k + 1 < c else tau[0] + 1.0
-        t[idx] = t0 + (t1 - t0) * (rp[idx] - r0) / (r1 - r0)
-    return t
+    """Loop vertex parameters (..., b): corners at ``tau`` (..., c) (increasing, span < 1),
+    the vertices between two corners spread by their rest arc length."""
+    ext = np.concatenate([tau, tau[..., :1] + 1.0], axis=-1)
+    t0, t1 = ext[..., space.seg], ext[..., space.seg + 1]
+    return t0 + (t1 - t0) * space.frac
 
 
 def _design(kind: str, w: np.ndarray, R: np.ndarray | None):
@@ -288,9 +343,16 @@ def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> 
 def _is_simple(x: np.ndarray) -> bool:
     """Whether the closed polygon x (b,2) has no self-intersection (a tile can only
     follow a simple boundary; simplicity is kept by every linear map)."""
-    from shapely.geometry import LinearRing
+    return bool(shapely.is_simple(shapely.linearrings(x)))
 
-    return bool(LinearRing(x).is_simple)
+
+def _are_simple(x: np.ndarray) -> np.ndarray:
+    """:func:`_is_simple` of K polygons (K, b, 2) at once."""
+    K, b = x.shape[:2]
+    if K == 0:
+        return np.zeros(0, dtype=bool)
+    rings = shapely.linearrings(x.reshape(-1, 2), indices=np.repeat(np.arange(K), b))
+    return np.asarray(shapely.is_simple(rings), dtype=bool)
 
 
 def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None,
@@ -299,7 +361,8 @@ def _solve_start(space: BoundarySpace, kind: str, w: np.ndarray, R, tw=None,
     returns (score, x (b,2), linear part of Q, q).  The score is the procrustes distance
     of the deformed start to the target ``tw`` when given (scale-free: a start blown up
     along a free direction of the boundary scores badly), else the relative residual.
-    ``simple``: a self-intersecting boundary scores infinity (no tile can follow it)."""
+    ``simple``: a self-intersecting boundary scores infinity (no tile can follow it).
+    One placement at a time; :func:`_solve_starts` solves many at once."""
     G = _design(kind, w, R)
     PG = space.project_out(G)
     Px0 = space.Px0
@@ -336,42 +399,144 @@ def _lattice_params_from(kind: str, L: np.ndarray) -> np.ndarray:
     return np.array([math.log(Rr[0, 0]), Rr[0, 1]])
 
 
+def _lattice_batch(kind: str, L: np.ndarray) -> np.ndarray:
+    """The lattice maps ``A`` (K,2,2) of :func:`_lattice_params_from` for K linear parts
+    (K,2,2) of positive determinant."""
+    K = len(L)
+    A = np.zeros((K, 2, 2))
+    if kind == "none":
+        A[:, 0, 0] = A[:, 1, 1] = 1.0
+        return A
+    det = L[:, 0, 0] * L[:, 1, 1] - L[:, 0, 1] * L[:, 1, 0]
+    # L^-1 = adj(L) / det
+    Li = np.stack([np.stack([L[:, 1, 1], -L[:, 0, 1]], -1),
+                   np.stack([-L[:, 1, 0], L[:, 0, 0]], -1)], 1) / det[:, None, None]
+    if kind == "stretch":
+        col = np.sqrt((Li ** 2).sum(1))
+        s = 0.5 * np.log(col[:, 0] / col[:, 1])
+        A[:, 0, 0], A[:, 1, 1] = np.exp(s), np.exp(-s)
+        return A
+    # R of the QR of L^-1 with a positive diagonal (Gram-Schmidt), scaled to det 1
+    r11 = np.sqrt(Li[:, 0, 0] ** 2 + Li[:, 1, 0] ** 2)
+    r12 = (Li[:, 0, 0] * Li[:, 0, 1] + Li[:, 1, 0] * Li[:, 1, 1]) / r11
+    r22 = (1.0 / det) / r11
+    scale = np.sqrt(r11 * r22)
+    s, h = np.log(r11 / scale), r12 / scale
+    A[:, 0, 0], A[:, 0, 1], A[:, 1, 1] = np.exp(s), h, np.exp(-s)
+    return A
+
+
+def _solve_starts(space: BoundarySpace, kind: str, w: np.ndarray, R: np.ndarray | None,
+                  tw: np.ndarray, sub: int = 1):
+    """:func:`_solve_start` (with ``tw``) of K placements at once: target points w
+    (K,b,2), rotations R (K,2,2) (stretch lattices) -> scores (K,) (infinity where the map
+    degenerates), boundaries x (K,b,2) and linear parts L (K,2,2).  The least squares are
+    the normal equations of the projected design (at most six unknowns each); the scores
+    take the best of ``sub`` sub-sample phases of the whole-sample shifts."""
+    K, b = w.shape[:2]
+    N = space.N
+    if kind == "stretch":
+        v = w @ R.transpose(0, 2, 1)
+        lin = [np.zeros((K, b, 2)), np.zeros((K, b, 2))]
+        lin[0][..., 0], lin[1][..., 1] = v[..., 0], v[..., 1]
+    elif kind == "similarity":      # any affine map (the lattice takes any shape)
+        z = np.zeros((K, b))
+        lin = [np.stack([w[..., 0], z], -1), np.stack([w[..., 1], z], -1),
+               np.stack([z, w[..., 0]], -1), np.stack([z, w[..., 1]], -1)]
+    else:
+        lin = [w, np.stack([-w[..., 1], w[..., 0]], -1)]
+    Gl = np.stack([c.reshape(K, 2 * b) for c in lin], -1)           # (K, 2b, pl)
+    pl, r = Gl.shape[-1], space.trans.shape[1]
+    G = np.concatenate([Gl, np.broadcast_to(space.trans, (K, 2 * b, r))], -1)
+    NtG = N.T @ G                                                    # (K, d, p)
+    # G^T P G = G^T G - (N^T G)^T (N^T G);  G^T P x0 = G^T Px0
+    Gt = G.transpose(0, 2, 1)
+    M = Gt @ G - NtG.transpose(0, 2, 1) @ NtG
+    rhs = Gt @ space.Px0
+    scale = np.maximum(np.trace(M, axis1=1, axis2=2), 1e-300)[:, None, None]
+    M = M + 1e-13 * scale * np.eye(pl + r)
+    q = np.linalg.solve(M, rhs[..., None])                           # (K, p, 1)
+    # x = x0 + N N^T (G q - x0) = Px0 + N (N^T G q)
+    x = (space.Px0[:, None] + N @ (NtG @ q))[..., 0].reshape(K, b, 2)
+    Gq = (G @ q)[..., 0].reshape(K, b, 2)
+    q = q[..., 0]
+    ql = q[:, :pl]
+    if kind == "stretch":
+        L = ql[:, :, None] * R
+    elif kind == "similarity":
+        L = ql.reshape(K, 2, 2)
+    else:
+        L = np.stack([np.stack([ql[:, 0], -ql[:, 1]], -1),
+                      np.stack([ql[:, 1], ql[:, 0]], -1)], 1)
+    det = L[:, 0, 0] * L[:, 1, 1] - L[:, 0, 1] * L[:, 1, 0]
+    spread = ((Gq - Gq.mean(1, keepdims=True)) ** 2).sum((1, 2))
+    ok = (det > 1e-12) & (spread > 1e-18)
+    scores = np.full(K, np.inf)
+    if ok.any():
+        A = _lattice_batch(kind, L[ok])
+        u = x[ok] @ A.transpose(0, 2, 1)
+        n = len(tw)
+        best = np.full(int(ok.sum()), np.inf)
+        for j in range(sub):
+            us = resample_batch(u, n, j / sub)
+            best = np.minimum(best, _shift_scores(us - us.mean(1, keepdims=True), tw).min(-1))
+        scores[ok] = best
+    return scores, x, L
+
+
 @dataclass
 class Start:
     score: float
     x: np.ndarray        # (b,2) tileable boundary, canonical frame (may self-overlap)
     L: np.ndarray        # linear part of the target -> canonical map
     tau: np.ndarray      # corner parameters along the target
-    rotation: float
+    rotation: float      # of the stretch axes, in [0, pi) (theta and theta + pi agree)
+
+
+def _rotations(angles: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angles), np.sin(angles)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def _target_sampling(target: np.ndarray, n: int = 120):
+    """``(Wd, tw)``: the target read at 1024 points (for the corner placements) and its
+    procrustes samples (n, centred; :func:`~escherkit.fit.outline.target_samples`), made
+    once per target and shared by every group."""
+    return resample_closed(target, 1024), target_samples(target, n)
 
 
 def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: int = 32,
                   rotations: int = 12, refine: int = 6, keep: int = 3,
-                  match: int = 0, simple: bool = True) -> list[Start]:
+                  match: int = 0, simple: bool = True, sampling=None,
+                  sub: int = 1) -> list[Start]:
     """Corner placements along the target, each solved in closed form; the ``keep`` best
-    (refined by coordinate descent on the corners), best first.
+    (refined by coordinate descent on the corners), best first, no two the same.
 
-    ``simple``: the better half of the starts are boundaries without self-intersection
-    (their corner steps may not make one), the rest the closest of any kind: a tile
-    follows a simple start closely, while a self-intersecting one, however close to the
-    target, often ends far from it."""
-    Wd = resample_closed(target, 1024)
-    tw = resample_closed(target, 120)
-    tw = tw - tw.mean(0)
+    ``rotations``: angles of the stretch axes, in [0, pi) (a start at theta + pi is the one
+    at theta).  ``simple``: the better half of the starts are boundaries without
+    self-intersection (their corner steps may not make one), the rest the closest of any
+    kind: a tile follows a simple start closely, while a self-intersecting one, however
+    close to the target, often ends far from it.  ``sampling``: the target's
+    :func:`_target_sampling`, when already made.  All placements of a round are solved at
+    once (:func:`_solve_starts`)."""
+    Wd, tw = sampling or _target_sampling(target)
     cp = space.corner_pos
     base_tau = space.rest_param[cp]
-    angles = np.linspace(0, 2 * np.pi, rotations, endpoint=False) if kind == "stretch" \
-        else np.zeros(1)
-    cands = []
-    for ang in angles:
-        R = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
-        for off in np.arange(offsets) / offsets:
-            tau = base_tau + off
-            w = _target_at(Wd, _params_from_corners(space, tau))
-            score, x, L, _ = _solve_start(space, kind, w, R, tw)
-            if x is not None:
-                cands.append(Start(score, x, L, tau, float(ang)))
-    cands.sort(key=lambda s: s.score)
+    stretch = kind == "stretch"
+    angles = np.arange(rotations) * (np.pi / rotations) if stretch else np.zeros(1)
+    offs = np.arange(offsets) / offsets
+    tau = (base_tau[None, None, :] + offs[None, :, None]).repeat(len(angles), 0)
+    ang = np.repeat(angles, offsets)
+    tau = tau.reshape(-1, len(cp))
+    R = _rotations(ang) if stretch else None
+    w = _target_at(Wd, _params_from_corners(space, tau))
+    scores, x, L = _solve_starts(space, kind, w, R, tw, sub)
+    order = [i for i in np.argsort(scores, kind="stable") if np.isfinite(scores[i])]
+    cands = [Start(float(scores[i]), x[i], L[i], tau[i], float(ang[i])) for i in order]
+
+    def near(s, c, tol):
+        return (abs(s.rotation - c.rotation) <= 1e-9
+                and abs(((s.tau[0] - c.tau[0] + 0.5) % 1.0) - 0.5) <= tol)
 
     def distinct(pool, count, chosen=()):
         """The best of ``pool`` that are not near-duplicates (same rotation, neighbouring
@@ -380,59 +545,106 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
         for s in pool:
             if len(out) == len(chosen) + count:
                 break
-            if all(abs(s.rotation - c.rotation) > 1e-9 or
-                   abs(((s.tau[0] - c.tau[0] + 0.5) % 1.0) - 0.5) > 1.5 / offsets
-                   for c in out):
+            if not any(near(s, c, 1.5 / offsets) for c in out):
                 out.append(s)
         return out[len(chosen):]
 
-    def refined(chosen, simple_only):
-        out = [_refine_corners(space, kind, Wd, s, refine, 0.5 / offsets, match,
-                               math.pi / len(angles) if kind == "stretch" else 0.0, tw,
-                               simple_only) for s in chosen]
-        return sorted(out, key=lambda s: s.score)
-
+    angle_step = math.pi / (2 * len(angles)) if stretch else 0.0
     if not simple:
-        return refined(distinct(cands, 2 * keep), False)[:keep]
-    # the better half of the starts simple, the rest the best of any kind
-    n_simple = (keep + 1) // 2
-    simple_pool = (s for s in cands if _is_simple(s.x))  # tested only until enough
-    first = refined(distinct(simple_pool, 2 * n_simple), True)[:n_simple]
-    rest = refined(distinct(cands, 2 * (keep - len(first)), first), False)
-    return sorted(first + rest[:keep - len(first)], key=lambda s: s.score)
+        chosen, flags = distinct(cands, 2 * keep), None
+    else:
+        # the better half of the starts simple, the rest the best of any kind
+        n_simple = (keep + 1) // 2
+        simple_pool = []
+        for i in range(0, len(cands), 64):   # simplicity tested only until enough
+            block = cands[i:i + 64]
+            simple_pool += [s for s, ok in zip(block, _are_simple(np.stack(
+                [s.x for s in block]))) if ok]
+            if len(distinct(simple_pool, 2 * n_simple)) == 2 * n_simple:
+                break
+        first = distinct(simple_pool, 2 * n_simple)
+        rest = distinct(cands, 2 * (keep - min(n_simple, len(first))), first)
+        chosen, flags = first + rest, [True] * len(first) + [False] * len(rest)
+    out = _refine_corners(space, kind, Wd, chosen, refine, 0.5 / offsets, angle_step, tw,
+                          flags, sub)
+    if match:
+        out = [_match_vertices(space, kind, Wd, s, _rotations(np.array(s.rotation)), match,
+                               tw) for s in out]
+    # the starts of each kind, best first; none twice (two placements may converge)
+    result = []
+    groups = [[s for s, f in zip(out, flags) if f], [s for s, f in zip(out, flags) if not f]] \
+        if flags is not None else [out]
+    quotas = [(keep + 1) // 2, keep] if flags is not None else [keep]
+    for pool, quota in zip(groups, quotas):
+        for s in sorted(pool, key=lambda s: s.score):
+            if len(result) >= quota:
+                break
+            # (two placements may also give one boundary up to a symmetry of the tile:
+            # the same score)
+            if not any(abs(s.score - c.score) <= 1e-7 * c.score for c in result):
+                result.append(s)
+    return sorted(result, key=lambda s: s.score)
 
 
-def _refine_corners(space, kind, Wd, s: Start, rounds: int, step: float,
-                    match: int = 0, angle_step: float = 0.0, tw=None,
-                    simple: bool = False) -> Start:
+def _refine_corners(space, kind, Wd, starts: list, rounds: int, step: float,
+                    angle_step: float = 0.0, tw=None, simple=None, sub: int = 1) -> list:
     """Coordinate descent on the corner parameters (and, for the stretch lattices, the
-    rotation before the stretch), halving the steps when nothing improves."""
-    def rot(a):
-        return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-
-    best = s
-    c = len(best.tau)
+    rotation before the stretch, kept in [0, pi)) of several starts at once, halving a
+    start's steps when none of its moves improves.  A round tries, coordinate after
+    coordinate, the four moves -2, -1, +1, +2 steps of every start in one batch and takes
+    each start's best.  ``simple`` (one flag per start): its moves may not make the
+    boundary self-intersect."""
+    S = len(starts)
+    if S == 0 or rounds == 0:
+        return list(starts)
+    c = len(starts[0].tau)
+    stretch = angle_step > 0
+    tau = np.stack([s.tau for s in starts])
+    ang = np.array([s.rotation for s in starts])
+    score = np.array([s.score for s in starts])
+    x = np.stack([s.x for s in starts])
+    L = np.stack([s.L for s in starts])
+    flags = np.zeros(S, dtype=bool) if simple is None else np.asarray(simple, dtype=bool)
+    st = np.full(S, step)
+    ast = np.full(S, angle_step)
+    moves = np.array([-1.0, 1.0, -2.0, 2.0])
     for _ in range(rounds):
-        improved = False
-        for k in range(c + (1 if angle_step > 0 else 0)):
-            for d in (-1.0, 1.0, -2.0, 2.0):
-                tau, ang = best.tau.copy(), best.rotation
-                if k < c:
-                    tau[k] += d * step
-                else:
-                    ang += d * angle_step
-                ext = np.concatenate([tau, [tau[0] + 1.0]])
-                if np.any(np.diff(ext) <= 1e-3):
-                    continue
-                w = _target_at(Wd, _params_from_corners(space, tau))
-                score, x, L, _ = _solve_start(space, kind, w, rot(ang), tw, simple)
-                if score < best.score:
-                    best = Start(score, x, L, tau, ang)
-                    improved = True
-        if not improved:
-            step *= 0.5
-            angle_step *= 0.5
-    return _match_vertices(space, kind, Wd, best, rot(best.rotation), match, tw)
+        improved = np.zeros(S, dtype=bool)
+        for k in range(c + (1 if stretch else 0)):
+            ct = np.repeat(tau[:, None, :], 4, 1)               # (S, 4, c)
+            ca = np.repeat(ang[:, None], 4, 1)                   # (S, 4)
+            if k < c:
+                ct[:, :, k] += moves[None, :] * st[:, None]
+            else:
+                ca = np.mod(ca + moves[None, :] * ast[:, None], np.pi)
+            ext = np.concatenate([ct, ct[..., :1] + 1.0], -1)
+            ok = np.all(np.diff(ext, axis=-1) > 1e-3, -1).ravel()
+            ct, ca = ct.reshape(-1, c), ca.ravel()
+            cs = np.full(4 * S, np.inf)
+            cx = np.zeros((4 * S,) + x.shape[1:])
+            cL = np.zeros((4 * S, 2, 2))
+            if ok.any():
+                w = _target_at(Wd, _params_from_corners(space, ct[ok]))
+                cs[ok], cx[ok], cL[ok] = _solve_starts(
+                    space, kind, w, _rotations(ca[ok]) if stretch else None, tw, sub)
+            cs = cs.reshape(S, 4)
+            better = cs < score[:, None]
+            test = better & flags[:, None]
+            if test.any():
+                idx = np.nonzero(test.ravel())[0]
+                bad = ~_are_simple(cx[idx])
+                cs.ravel()[idx[bad]] = np.inf
+            j = np.argmin(cs, 1)
+            best = cs[np.arange(S), j]
+            upd = best < score
+            if upd.any():
+                pick = np.arange(S)[upd] * 4 + j[upd]
+                tau[upd], ang[upd], score[upd] = ct[pick], ca[pick], best[upd]
+                x[upd], L[upd] = cx[pick], cL[pick]
+                improved |= upd
+        st[~improved] *= 0.5
+        ast[~improved] *= 0.5
+    return [Start(float(score[i]), x[i], L[i], tau[i], float(ang[i])) for i in range(S)]
 
 
 def _match_vertices(space, kind, Wd, s: Start, R, iters: int, tw=None) -> Start:
@@ -466,13 +678,15 @@ def _match_vertices(space, kind, Wd, s: Start, R, iters: int, tw=None) -> Start:
 # -------------------------------------------------------------------------- refinement
 @contextlib.contextmanager
 def single_thread():
-    """Run torch on one thread inside: the tensors here are small (thousands of entries)
-    and intra-op threads only add synchronisation, which costs milliseconds per op (10x
-    the work) on a busy machine."""
+    """Run torch and the BLAS on one thread inside: the arrays here are small (thousands
+    of entries) and intra-op threads only add synchronisation, which costs milliseconds
+    per op (10x the work) on a busy machine (a 70 x 128 SVD took 0.5 s with two busy
+    BLAS threads)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        yield
+        with threadpool_limits(1, user_api="blas"):
+            yield
     finally:
         torch.set_num_threads(threads)
 
@@ -481,7 +695,11 @@ def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
     """The best tile of ``group`` for the target outline (m,2) (see the module docs)."""
     with single_thread():
         cfg = config or FitConfig()
-        return _refine_fit(_global_stage(as_outline(target, "target"), group, cfg), cfg)
+        target = as_outline(target, "target")
+        stage = _global_stage(target, group, cfg)
+        runs = _explore(stage, cfg)
+        _refine_runs(stage, runs[:1], cfg.steps - min(cfg.explore_steps, cfg.steps), cfg)
+        return _result(stage, runs, cfg)
 
 
 @dataclass
@@ -495,6 +713,7 @@ class _Stage:
     kind: str
     starts: list
     seconds: float
+    samples: np.ndarray = None    # the target's procrustes samples (n_samples, centred)
 
     @property
     def score(self) -> float:
@@ -506,104 +725,217 @@ class _Stage:
         return float(self.score) if np.isfinite(self.score) else None
 
 
-def _global_stage(target: np.ndarray, group: str, cfg: FitConfig) -> _Stage:
+def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None) -> _Stage:
     t0 = time.perf_counter()
     g = get_group(group)
     if g.is_rigid:
         raise ValueError(f"group {g.name} has only mirrors: its tile cannot change shape; "
                          f"expected one of {', '.join(shape_groups())}")
-    mesh = make_mesh(g, cfg.resolution_for(g))
+    mesh, space = _setup(g.name, cfg.resolution_for(g))
     kind = lattice_kind(g) if cfg.lattice else "none"
-    space = boundary_space(mesh, g)
+    sampling = sampling or _target_sampling(target)
     starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
                            cfg.refine_corners, cfg.starts, cfg.match_vertices,
-                           cfg.simple_starts)
-    return _Stage(g, target, mesh, space, kind, starts, time.perf_counter() - t0)
+                           cfg.simple_starts, sampling, cfg.start_phases)
+    samples = sampling[1] if cfg.n_samples == len(sampling[1]) else target_samples(
+        target, cfg.n_samples)
+    return _Stage(g, target, mesh, space, kind, starts, time.perf_counter() - t0, samples)
 
 
-def _refine_fit(stage: _Stage, cfg: FitConfig) -> FitResult:
+class _Adam:
+    """Adam on a few numpy arrays (torch.optim.Adam's update, bias-corrected), each with
+    its own rate."""
 
-    t0 = time.perf_counter() - stage.seconds
-    g, target, mesh, space, kind, starts = (stage.group, stage.target, stage.mesh,
-                                            stage.space, stage.kind, stage.starts)
-    # the embedding's own weights in the fit's range (for translation groups the balanced
-    # Laplacian, whose face potential stays zero here: the symmetric weights)
-    emb = OrbifoldTutte(mesh, g, weight_range=cfg.weight_range)
-    emb.requires_grad_(False)
-    loop = torch.from_numpy(space.loop)
-    W = torch.from_numpy(resample_closed(target, cfg.n_samples))
-    W = W - W.mean(0)
-    n_lat = n_lattice_params(g)
-    def solve(theta):
-        return emb(theta)
+    def __init__(self, params: list, rates: list, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.params, self.rates = params, list(rates)
+        self.base = list(rates)
+        self.m = [np.zeros_like(p) for p in params]
+        self.v = [np.zeros_like(p) for p in params]
+        self.b1, self.b2, self.eps, self.t = betas[0], betas[1], eps, 0
 
+    def step(self, grads: list):
+        self.t += 1
+        c1, c2 = 1.0 - self.b1 ** self.t, math.sqrt(1.0 - self.b2 ** self.t)
+        for p, g, m, v, lr in zip(self.params, grads, self.m, self.v, self.rates):
+            m *= self.b1
+            m += (1.0 - self.b1) * g
+            v *= self.b2
+            v += (1.0 - self.b2) * g * g
+            p -= (lr / c1) * m / (np.sqrt(v) / c2 + self.eps)
+
+
+class _Tile:
+    """The tile of one group as a function of its parameters, in numpy: theta (E,), the
+    face potential (F,) of the balanced Laplacian (translation groups; else None) and the
+    lattice parameters.  ``value_grad`` gives a loss on the boundary loop and its
+    gradient in all of them from one sparse factorisation and one adjoint solve
+    (:class:`~escherkit.tile.embedding.Factorization`), without autograd."""
+
+    def __init__(self, stage: _Stage, cfg: FitConfig):
+        g = stage.group
+        self.mesh, self.loop, self.kind = stage.mesh, stage.space.loop, stage.kind
+        self.system = tutte_system(stage.mesh, g)
+        self.lo, self.span = weight_range_bounds(cfg.weight_range)
+        self.smooth = smooth_abs_width(cfg.weight_range)
+        # the translation groups' Laplacian is the balanced one (OrbifoldTutte "auto"):
+        # symmetric weights of theta, plus |c| + c for the potential's co-boundary c
+        self.balanced = bool(len(self.system.roles.gauge))
+        self.C = _circulation(stage.mesh, g.name) if (
+            cfg.potential and self.balanced) else None
+        self.reverse = self.system.reverse
+        self.n_lat = n_lattice_params(g) if cfg.lattice else 0
+
+    def weights(self, theta, phi):
+        sig = 1.0 / (1.0 + np.exp(-theta))
+        w = self.lo + self.span * sig
+        cache = {"dsig": self.span * sig * (1.0 - sig)}
+        if self.balanced:
+            w = 0.5 * (w + w[self.reverse])
+            if self.C is not None and phi is not None:
+                c = self.C @ phi
+                root = np.sqrt(c * c + self.smooth ** 2)
+                w = w + (root - self.smooth) + c
+                cache["dc"] = c / root + 1.0
+        return w, cache
+
+    def weights_vjp(self, gw, cache):
+        """(g_theta, g_phi) from the gradient in the weights."""
+        g_phi = None
+        if "dc" in cache:
+            g_phi = self.C.T @ (gw * cache["dc"])
+        if self.balanced:
+            gw = 0.5 * (gw + gw[self.reverse])
+        return gw * cache["dsig"], g_phi
+
+    def lattice(self, lat):
+        if lat is None or not self.n_lat:
+            return np.eye(2)
+        return _lattice_np(self.kind, lat)
+
+    def solve(self, theta, phi):
+        w, cache = self.weights(theta, phi)
+        factors = self.system.factorize(w)
+        x = factors.solve()
+        return x, factors, cache
+
+    def value_grad(self, theta, phi, lat, loss):
+        """``loss(P) -> (value, dvalue/dP)`` on the loop (b,2) of the deformed tile:
+        returns (value, g_theta, g_phi, g_lat)."""
+        x, factors, cache = self.solve(theta, phi)
+        V = x.reshape(-1, 2)
+        A = self.lattice(lat)
+        Vl = V[self.loop]
+        value, gP = loss(Vl @ A.T)
+        gx = np.zeros_like(V)
+        gx[self.loop] = gP @ A
+        gw = factors.gradient(x, gx.ravel())
+        g_theta, g_phi = self.weights_vjp(gw, cache)
+        g_lat = np.zeros(self.n_lat)
+        if self.n_lat and lat is not None:
+            gA = gP.T @ Vl
+            g_lat[0] = gA[0, 0] * A[0, 0] - gA[1, 1] * A[1, 1]
+            if self.n_lat > 1:
+                g_lat[1] = gA[0, 1]
+        return value, g_theta, g_phi, g_lat
+
+
+def _explore(stage: _Stage, cfg: FitConfig, budget=None) -> list[dict]:
+    """Every start of ``stage`` followed (``fit_steps`` steps: the embedding's boundary
+    pulled onto the start's, vertex by vertex) and refined ``explore_steps`` steps; the
+    runs, best first."""
+    tile = _Tile(stage, cfg)
+    b = len(stage.space.loop)
     runs = []
-    for s in starts:
-        theta = torch.zeros(mesh.n_edges, dtype=torch.float64, requires_grad=True)
-        lat0 = _lattice_params_from(kind, s.L) if (cfg.lattice and n_lat) else np.zeros(n_lat)
-        lat = torch.tensor(lat0, dtype=torch.float64, requires_grad=bool(n_lat))
-        xs = torch.from_numpy(s.x)
+    for s in stage.starts:
+        theta = np.zeros(stage.mesh.n_edges)
+        phi = np.zeros(len(stage.mesh.faces)) if tile.C is not None else None
+        lat = _lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0)
+        xs = s.x
         scale2 = float(((xs - xs.mean(0)) ** 2).sum(1).mean())
-        opt = torch.optim.Adam([theta], lr=cfg.lr)
-        for k in range(cfg.fit_steps):  # follow the start's boundary, vertex by vertex
-            opt.param_groups[0]["lr"] = cfg.lr * (1.0 - (1.0 - cfg.lr_end) * k / max(
-                cfg.fit_steps, 1))
-            opt.zero_grad()
-            loss = ((solve(theta)[loop] - xs) ** 2).sum(1).mean() / scale2
-            loss.backward()
-            opt.step()
-        params = [{"params": [theta], "lr": cfg.lr}]
-        if n_lat and cfg.lattice:
-            params.append({"params": [lat], "lr": cfg.lr_lattice})
-        runs.append({"start": s, "theta": theta, "lat": lat, "opt": torch.optim.Adam(params),
-                     "rates": [p["lr"] for p in params],
-                     "shift": None, "loss": np.inf, "steps": 0})
 
-    def refine(run, steps):
-        loss = torch.tensor(run["loss"])
-        for _ in range(steps):
-            # Adam's steps do not shrink with the gradient: the rates may decay linearly
-            # to ``lr_end`` of their start over the run
-            decay = 1.0 - (1.0 - cfg.lr_end) * run["steps"] / max(cfg.steps, 1)
-            for group_, base in zip(run["opt"].param_groups, run["rates"]):
-                group_["lr"] = base * decay
-            run["opt"].zero_grad()
-            P = solve(run["theta"])[loop] @ lattice_matrix(g, run["lat"]).T
-            recompute = run["steps"] % 5 == 0 or run["shift"] is None
-            loss, run["shift"] = procrustes_loss(P, W, cfg.n_samples,
-                                                 shift=None if recompute else run["shift"])
-            loss.backward()
-            run["opt"].step()
-            run["steps"] += 1
-        run["loss"] = float(loss.detach())
+        def follow(P, xs=xs, scale2=scale2):     # in the canonical frame (no lattice)
+            d = P - xs
+            return float((d ** 2).sum(1).mean() / scale2), (2.0 / (b * scale2)) * d
 
-    # every start a little, then the most promising one to the end
-    explore = min(cfg.explore_steps, cfg.steps)
-    for run in runs:
-        refine(run, explore)
+        params, rates = [theta], [cfg.lr]
+        if phi is not None:
+            params.append(phi)
+            rates.append(cfg.lr_potential)
+        opt = _Adam(params, rates)
+        for k in range(cfg.fit_steps):
+            decay = 1.0 - (1.0 - cfg.lr_end) * k / max(cfg.fit_steps, 1)
+            opt.rates = [r * decay for r in opt.base]
+            _, g_theta, g_phi, _ = tile.value_grad(theta, phi, None, follow)
+            opt.step([g_theta] + ([g_phi] if phi is not None else []))
+        params, rates = [theta], [cfg.lr]
+        if phi is not None:
+            params.append(phi)
+            rates.append(cfg.lr_potential)
+        if tile.n_lat:
+            params.append(lat)
+            rates.append(cfg.lr_lattice)
+        runs.append({"start": s, "theta": theta, "phi": phi, "lat": lat, "tile": tile,
+                     "opt": _Adam(params, rates), "shift": None, "loss": np.inf,
+                     "steps": 0})
+    _refine_runs(stage, runs, min(cfg.explore_steps, cfg.steps), cfg)
     runs.sort(key=lambda r: r["loss"])
-    refine(runs[0], cfg.steps - explore)
+    return runs
+
+
+def _refine_runs(stage: _Stage, runs: list, steps: int, cfg: FitConfig):
+    """``steps`` more steps of each run on the procrustes distance to the target
+    (Adam; the rates decay linearly to ``lr_end`` of their start over ``cfg.steps``;
+    the sub-sample phase of the tile outline found again every 5 steps)."""
+    W = stage.samples
+    n = cfg.n_samples
+    for run in runs:
+        tile = run["tile"]
+        for _ in range(steps):
+            decay = 1.0 - (1.0 - cfg.lr_end) * run["steps"] / max(cfg.steps, 1)
+            run["opt"].rates = [r * decay for r in run["opt"].base]
+            recompute = run["steps"] % 5 == 0 or run["shift"] is None
+
+            def loss(P, run=run, recompute=recompute):
+                if recompute:
+                    run["shift"] = best_phase(P, W)[1]
+                return procrustes_value_grad(P, W, n, run["shift"])
+
+            value, g_theta, g_phi, g_lat = tile.value_grad(run["theta"], run["phi"],
+                                                           run["lat"], loss)
+            grads = [g_theta] + ([g_phi] if run["phi"] is not None else []) + (
+                [g_lat] if tile.n_lat else [])
+            run["opt"].step(grads)
+            run["steps"] += 1
+            run["loss"] = value
+
+
+def _result(stage: _Stage, runs: list, cfg: FitConfig, t_refine: float = 0.0) -> FitResult:
+    """The best run of ``stage`` as a checked :class:`FitResult` (its history one row per
+    run)."""
+    t0 = time.perf_counter()
+    g, target, mesh, space = stage.group, stage.target, stage.mesh, stage.space
     history = []
     best = None
     for si, run in enumerate(runs):
-        with torch.no_grad():
-            V = solve(run["theta"])
-            A = lattice_matrix(g, run["lat"])
-            tile = (V @ A.T).numpy()
-        dist = procrustes_distance(tile[space.loop], target, cfg.n_samples)
-        start_dist = procrustes_distance(run["start"].x @ A.numpy().T, target, cfg.n_samples)
+        x, _, _ = run["tile"].solve(run["theta"], run["phi"])
+        V = x.reshape(-1, 2)
+        A = run["tile"].lattice(run["lat"])
+        dist = procrustes_distance((V @ A.T)[space.loop], target, cfg.n_samples)
+        start_dist = procrustes_distance(run["start"].x @ A.T, target, cfg.n_samples)
         history.append({"start": si, "start_score": run["start"].score,
-                        "start_distance": start_dist, "distance": dist, "steps": run["steps"]})
+                        "start_distance": start_dist, "distance": dist,
+                        "steps": run["steps"]})
         if best is None or dist < best[0]:
-            best = (dist, run["theta"].detach().clone(), run["lat"].detach().clone(),
-                    V.numpy().copy(), start_dist)
-    dist, theta, lat, V, start_dist = best
+            best = (dist, run, V, A, start_dist)
+    dist, run, V, A, start_dist = best
     report = check_tile(mesh, g, V)
-
-    A = lattice_matrix(g, lat).numpy()
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
-    return FitResult(g.name, mesh, theta.numpy(), lat.numpy(), V, phi, dist, start_dist,
-                     report.ok, time.perf_counter() - t0, cfg, history)
+    lat = run["lat"] if run["tile"].n_lat else np.zeros(n_lattice_params(g))
+    potential = None if run["phi"] is None else run["phi"].copy()
+    seconds = stage.seconds + t_refine + time.perf_counter() - t0
+    return FitResult(g.name, mesh, run["theta"].copy(), np.array(lat, dtype=np.float64), V,
+                     phi, dist, start_dist, report.ok, seconds, cfg, history,
+                     potential=potential)
 
 
 def escherize_groups(target, groups=None, config: FitConfig | None = None,
@@ -611,11 +943,13 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     """Fit every group of ``groups`` (default :func:`shape_groups`); the best valid one by
     procrustes distance and a table row per group (group, distance, valid, seconds).
 
-    Every group gets its global start; only the ``config.refine_groups`` groups whose
-    starts are closest to the target (``start_score``, the ranking) are refined (the
-    winner's start ranks among the first few), the others keep ``distance`` None and
-    ``refined`` False in the table.  If none of those gives a valid tile, the next ones
-    are refined.
+    Every group gets its global start (the target resampled once for all of them); the
+    ``config.refine_groups`` groups whose starts are closest to the target
+    (``start_score``, the ranking) have every start explored, and only the
+    ``config.finish`` runs that come closest after that, over all those groups, are
+    refined to the end: a run that is behind after the exploration rarely wins.  The
+    groups not explored keep ``distance`` None and ``refined`` False in the table.  If
+    none of the explored groups gives a valid tile, the next ones are explored.
     """
     cfg = config or FitConfig()
     groups = shape_groups() if groups in (None, "auto") else list(groups)
@@ -623,23 +957,41 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         raise ValueError("groups: expected at least one group name, got none")
     target = as_outline(target, "target")
     with single_thread():
-        stages = [_global_stage(target, name, cfg) for name in groups]
+        sampling = _target_sampling(target)
+        stages = [_global_stage(target, name, cfg, sampling) for name in groups]
         order = sorted(range(len(stages)), key=lambda i: stages[i].score)
         quota = cfg.refine_groups or len(stages)
+        rest = min(cfg.explore_steps, cfg.steps)
         rows: dict[int, dict] = {}
         best = None
-        for rank, i in enumerate(order):
-            if rank >= quota and best is not None:
-                break
-            r = _refine_fit(stages[i], cfg)
-            rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
-                       "start_score": stages[i].score_or_none,
-                       "start_distance": r.start_distance,
-                       "seconds": r.seconds, "refined": True}
-            if progress is not None:
-                progress(rows[i])
-            if r.valid and (best is None or r.distance < best.distance):
-                best = r
+        done = 0
+        while done < len(order) and (best is None or done < quota):
+            batch = order[done:max(quota, done + 1)]
+            done += len(batch)
+            explored = {}
+            for i in batch:
+                t0 = time.perf_counter()
+                explored[i] = (_explore(stages[i], cfg), time.perf_counter() - t0)
+            # the runs closest after the exploration, over all these groups, go on
+            pool = sorted(((r["loss"], i, k) for i, (runs, _) in explored.items()
+                           for k, r in enumerate(runs)), key=lambda t: t[0])
+            finish = pool[:cfg.finish] if cfg.finish else pool
+            for _, i, k in finish:
+                t0 = time.perf_counter()
+                _refine_runs(stages[i], [explored[i][0][k]], cfg.steps - rest, cfg)
+                explored[i] = (explored[i][0], explored[i][1] + time.perf_counter() - t0)
+            for i in batch:
+                runs, seconds = explored[i]
+                r = _result(stages[i], runs, cfg, seconds)
+                rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
+                           "start_score": stages[i].score_or_none,
+                           "start_distance": r.start_distance,
+                           "seconds": r.seconds, "refined": True,
+                           "steps": max(h["steps"] for h in r.history)}
+                if progress is not None:
+                    progress(rows[i])
+                if r.valid and (best is None or r.distance < best.distance):
+                    best = r
     for i, st in enumerate(stages):
         if i not in rows:
             rows[i] = {"group": st.group.name, "distance": None, "valid": None,

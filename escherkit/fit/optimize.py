@@ -57,7 +57,7 @@ from ..render import Camera, frame_tile, random_similarity, render_tiles
 from ..tile.checks import TileReport, check_tile, tile_copies
 from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
 from ..tile.mesh import MAX_RESOLUTION, make_mesh
-from .outline import load_outline, procrustes_loss, resample_closed
+from .outline import load_outline, procrustes_loss, target_samples
 
 CHECKPOINT = "checkpoint.pt"
 #: What a checkpoint holds (plain types and tensors only: it loads with weights_only=True).
@@ -390,8 +390,9 @@ class TileOptimizer:
         self.outline_target = None
         if cfg.guidance.get("outline") is not None:
 
-            W = torch.from_numpy(resample_closed(load_outline(cfg.guidance["outline"]), 120))
-            self.outline_target = W - W.mean(0)
+            # sampled as procrustes_distance samples it (from a start fixed by the shape)
+            self.outline_target = torch.from_numpy(
+                target_samples(load_outline(cfg.guidance["outline"]), 120))
         self._window = self._image_window() if cfg.guidance.get("kind") in TARGET_KINDS \
             else None
         self.step_count = 0

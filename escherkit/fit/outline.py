@@ -11,6 +11,16 @@ reflection)
 With complex numbers and centred outlines the best ``T`` is multiplication by
 ``a = <u, w> / <u, u>`` and ``d = 1 - |<u, w>|^2 / (|u|^2 |w|^2)``: scale-free, 0 for the
 same shape, at most 1.
+
+Neither outline's first point matters (issue 20): the shift of ``u`` is continuous (its
+samples start anywhere along it, :func:`best_phase`: the best of the ``n`` whole-sample
+shifts at four sub-sample phases, then narrowed to 1e-7 of a sample), and the target is
+sampled from a point fixed by its shape, not by its vertex order (the vertex farthest
+from its area centroid, :func:`canonical_start`).  The same polygon started at another
+vertex gives the same distance to rounding (tests/test_outline.py); with whole-sample
+shifts only it moved by up to 4.7e-3 at ``n = 120``.  What remains is the sampling
+itself: sliding the target's samples by a fraction of a sample changes the distance by
+the quadrature error of ``n`` points (benchmarks/bench_escherize.py prints it).
 """
 
 from __future__ import annotations
@@ -24,8 +34,9 @@ import torch
 from ..guidance.image_target import TARGETS_DIR, load_target, target_names
 
 __all__ = [
-    "as_outline", "load_outline", "procrustes_align", "procrustes_distance",
-    "procrustes_loss", "resample_closed", "signed_area", "simplify_outline",
+    "as_outline", "best_phase", "canonical_start", "load_outline", "procrustes_align",
+    "procrustes_distance", "procrustes_loss", "procrustes_value_grad", "resample_batch",
+    "resample_closed", "signed_area", "simplify_outline", "target_samples",
 ]
 
 
@@ -70,16 +81,20 @@ def as_outline(P, what: str = "outline", check_simple: bool = False) -> np.ndarr
 
 
 # --------------------------------------------------------------------------- resampling
-def resample_closed(P, n: int):
+def resample_closed(P, n: int, phase: float = 0.0):
     """``n`` points spaced evenly by arc length along the closed polygon ``P`` (b, 2),
-    starting at ``P[0]``.  Works on numpy arrays and (differentiably) on torch tensors."""
+    starting at ``P[0]`` (``phase``: that many samples further along, any real number).
+    Works on numpy arrays and (differentiably) on torch tensors."""
     if not isinstance(n, (int, np.integer)) or n < 3:
         raise ValueError(f"n must be an int >= 3, got {n!r}")
+    phase = float(phase) % n
     if isinstance(P, torch.Tensor):
         seg = torch.roll(P, -1, dims=0) - P
         length = torch.sqrt((seg ** 2).sum(1) + 1e-30)
         cum = torch.cat([length.new_zeros(1), torch.cumsum(length, 0)])
-        s = torch.arange(n, dtype=P.dtype, device=P.device) * (cum[-1] / n)
+        s = (torch.arange(n, dtype=P.dtype, device=P.device) + phase) * (cum[-1] / n)
+        if phase:
+            s = torch.where(s >= cum[-1], s - cum[-1], s)
         idx = torch.searchsorted(cum[1:].detach(), s.detach(), right=True)
         idx = idx.clamp(max=len(P) - 1)
         frac = (s - cum[idx]) / length[idx]
@@ -88,78 +103,224 @@ def resample_closed(P, n: int):
     seg = np.roll(P, -1, axis=0) - P
     length = np.linalg.norm(seg, axis=1)
     cum = np.concatenate([[0.0], np.cumsum(length)])
-    s = np.arange(n) * (cum[-1] / n)
+    s = (np.arange(n) + phase) * (cum[-1] / n)
+    if phase:
+        s = np.where(s >= cum[-1], s - cum[-1], s)
     idx = np.minimum(np.searchsorted(cum[1:], s, side="right"), len(P) - 1)
     frac = (s - cum[idx]) / np.maximum(length[idx], 1e-300)
     return P[idx] + frac[:, None] * seg[idx]
 
 
+def resample_batch(P: np.ndarray, n: int, phase=0.0) -> np.ndarray:
+    """:func:`resample_closed` of K polygons at once: (K, b, 2) -> (K, n, 2) (numpy),
+    ``phase`` a number or one per polygon (K,), or per polygon and sample (K, n)."""
+    P = np.asarray(P, dtype=np.float64)
+    K, b = P.shape[:2]
+    seg = np.roll(P, -1, axis=1) - P
+    length = np.sqrt((seg ** 2).sum(-1))                       # (K, b)
+    cum = np.cumsum(length, axis=1)                            # (K, b): cum[:, -1] = L
+    L = cum[:, -1:]
+    phase = np.broadcast_to(np.asarray(phase, dtype=np.float64).reshape(
+        (K, -1) if np.ndim(phase) else (1, 1)), (K, n))
+    s = np.mod((np.arange(n) + phase) / n, 1.0)                # arc-length fractions
+    # one searchsorted for all rows: row k's fractions shifted by k
+    rows = np.arange(K)[:, None]
+    flat = (cum / np.maximum(L, 1e-300) + rows).ravel()
+    idx = np.searchsorted(flat, (s + rows).ravel(), side="right").reshape(K, n) - rows * b
+    idx = np.clip(idx, 0, b - 1) + rows * b                    # into the flattened rows
+    frac = (s * L - (cum - length).ravel()[idx]) / np.maximum(length.ravel()[idx], 1e-300)
+    return P.reshape(-1, 2)[idx] + frac[..., None] * seg.reshape(-1, 2)[idx]
+
+
+def canonical_start(P) -> np.ndarray:
+    """``P`` (b, 2) rolled to start at the vertex farthest from its area centroid (the
+    first of them, within rounding): a start fixed by the shape, not by how the vertices
+    were listed."""
+    P = np.asarray(P, dtype=np.float64)
+    x, y = P[:, 0], P[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    a = cross.sum()
+    c = np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (3 * a) \
+        if abs(a) > 0 else P.mean(0)
+    r = ((P - c) ** 2).sum(1)
+    k = int(np.argmax(r >= r.max() * (1 - 1e-9)))
+    return np.roll(P, -k, axis=0)
+
+
+def target_samples(target, n: int) -> np.ndarray:
+    """The target outline as the procrustes distance samples it: ``n`` points by arc
+    length from its :func:`canonical_start`, centred (n, 2)."""
+    w = resample_closed(canonical_start(as_outline(target, "target_outline")), n)
+    return w - w.mean(0)
+
+
 # ---------------------------------------------------------------------------- procrustes
 def _shift_scores(u, w) -> np.ndarray:
-    """(n,) distance for each cyclic shift k (u_{i+k} against w_i); u, w centred (n, 2).
+    """(..., n) distance for each cyclic shift k (u_{i+k} against w_i); u, w centred
+    (..., n, 2) (u may hold a batch of outlines).
 
     ``sum_i conj(u_{i+k}) w_i`` for all k at once: a circular cross-correlation (FFT).
     """
     u = u.detach().cpu().numpy() if hasattr(u, "detach") else np.asarray(u)
     w = w.detach().cpu().numpy() if hasattr(w, "detach") else np.asarray(w)
-    zu, zw = u[:, 0] + 1j * u[:, 1], w[:, 0] + 1j * w[:, 1]
-    corr = np.fft.ifft(np.conj(np.fft.fft(zw)) * np.fft.fft(zu))
-    return 1.0 - np.abs(corr) ** 2 / (np.sum(np.abs(zu) ** 2) * np.sum(np.abs(zw) ** 2))
+    zu, zw = u[..., 0] + 1j * u[..., 1], w[..., 0] + 1j * w[..., 1]
+    corr = np.fft.ifft(np.conj(np.fft.fft(zw, axis=-1)) * np.fft.fft(zu, axis=-1), axis=-1)
+    norms = np.sum(np.abs(zu) ** 2, axis=-1) * np.sum(np.abs(zw) ** 2, axis=-1)
+    return 1.0 - np.abs(corr) ** 2 / norms[..., None]
+
+
+class _Arc:
+    """A closed polygon (b, 2) read by arc length: points at any phases, for many at once."""
+
+    def __init__(self, P: np.ndarray, n: int):
+        self.P, self.n = P, n
+        self.seg = np.roll(P, -1, axis=0) - P
+        self.length = np.sqrt((self.seg ** 2).sum(1))
+        self.cum = np.concatenate([[0.0], np.cumsum(self.length)])
+        self.step = self.cum[-1] / n
+
+    def samples(self, phases: np.ndarray) -> np.ndarray:
+        """(k, n, 2): the n samples from each phase of ``phases`` (k,)."""
+        L = self.cum[-1]
+        s = np.mod((phases[:, None] + np.arange(self.n)) * self.step, L)
+        idx = np.minimum(np.searchsorted(self.cum[1:], s, side="right"), len(self.P) - 1)
+        frac = (s - self.cum[idx]) / np.maximum(self.length[idx], 1e-300)
+        return self.P[idx] + frac[..., None] * self.seg[idx]
+
+
+def _phase_scores(arc: _Arc, zw: np.ndarray, ww: float, phases) -> np.ndarray:
+    """Distance of the outline of ``arc`` sampled from each phase of ``phases`` against
+    the centred target samples ``zw`` (n,) complex of squared norm ``ww``."""
+    u = arc.samples(phases)
+    zu = u[..., 0] + 1j * u[..., 1]
+    zu = zu - zu.mean(1, keepdims=True)
+    return 1.0 - np.abs(zu.conj() @ zw) ** 2 / (np.sum(zu.real ** 2 + zu.imag ** 2, axis=1) * ww)
+
+
+def best_phase(P, w, sub: int = 4, tol: float = 1e-5) -> tuple[float, float]:
+    """``(distance, phase)``: the continuous shift of the outline ``P`` (b, 2) that fits the
+    centred target samples ``w`` (n, 2) best, ``P`` sampled by
+    ``resample_closed(P, n, phase)``.  The best of the ``n`` whole-sample shifts at ``sub``
+    sub-sample phases (one FFT each), then the bracket around it narrowed (nine phases at
+    a time, by 4) to ``tol`` samples (the distance is then within ~1e-10 of its minimum
+    over the phase)."""
+    P = P.detach().cpu().numpy() if hasattr(P, "detach") else np.asarray(P, np.float64)
+    w = w.detach().cpu().numpy() if hasattr(w, "detach") else np.asarray(w, np.float64)
+    n = len(w)
+    arc = _Arc(P, n)
+    zw = w[:, 0] + 1j * w[:, 1]
+    ww = float(np.sum(w ** 2))
+    u = arc.samples(np.arange(sub) / sub)
+    zu = u[..., 0] + 1j * u[..., 1]
+    zu = zu - zu.mean(1, keepdims=True)
+    corr = np.fft.ifft(np.conj(np.fft.fft(zw)) * np.fft.fft(zu, axis=-1), axis=-1)
+    scores = 1.0 - np.abs(corr) ** 2 / (np.sum(np.abs(zu) ** 2, axis=1)[:, None] * ww)
+    j, k = np.unravel_index(int(np.argmin(scores)), scores.shape)
+    best_t, best_d = k + j / sub, float(scores[j, k])
+    half = 1.0 / sub
+    grid = np.linspace(-1.0, 1.0, 9)
+    while half > tol:
+        ts = best_t + half * grid
+        d = _phase_scores(arc, zw, ww, ts)
+        i = int(np.argmin(d))
+        if d[i] < best_d:
+            best_t, best_d = float(ts[i]), float(d[i])
+        half *= 0.25
+    return max(best_d, 0.0), best_t % n
 
 
 def procrustes_loss(tile_outline: torch.Tensor, target: torch.Tensor, n: int = 120,
-                    shift: int | None = None) -> tuple[torch.Tensor, int]:
+                    shift: float | None = None) -> tuple[torch.Tensor, float]:
     """Differentiable procrustes distance of a tile outline (b, 2) tensor, counter-
-    clockwise, to a target outline (already resampled to ``n`` points, centred, CCW).
+    clockwise, to a target outline (already resampled to ``n`` points, centred, CCW; see
+    :func:`target_samples`).
 
-    ``shift``: the cyclic shift to use (``None``: the best one now).  Returns the distance
-    (a scalar tensor, differentiable in ``tile_outline``) and the shift used.
+    ``shift``: the phase (in samples, continuous) from which the tile outline is sampled
+    (``None``: the best one now, :func:`best_phase`).  Returns the distance (a scalar
+    tensor, differentiable in ``tile_outline``; the phase is held, which at the best phase
+    changes no first derivative) and the phase used.
     """
-    u = resample_closed(tile_outline, n)
+    if shift is None:
+        shift = best_phase(tile_outline, target)[1]
+    u = resample_closed(tile_outline, n, phase=shift)
     u = u - u.mean(0)
     w = target.to(u.dtype)
-    if shift is None:
-        shift = int(np.argmin(_shift_scores(u, w)))
-    us = torch.roll(u, -shift, dims=0)
-    re = (us[:, 0] * w[:, 0] + us[:, 1] * w[:, 1]).sum()
-    im = (us[:, 0] * w[:, 1] - us[:, 1] * w[:, 0]).sum()
+    re = (u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]).sum()
+    im = (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]).sum()
     return 1.0 - (re ** 2 + im ** 2) / ((u ** 2).sum() * (w ** 2).sum()), shift
 
 
-def _prepared(P, n: int, what: str) -> torch.Tensor:
-    w = torch.from_numpy(resample_closed(as_outline(P, what), n))
-    return w - w.mean(0)
+def procrustes_value_grad(P: np.ndarray, w: np.ndarray, n: int, phase: float):
+    """:func:`procrustes_loss` in numpy, with its gradient: ``(distance, d distance / d P)``
+    for the outline ``P`` (b, 2) sampled from ``phase`` against the centred target samples
+    ``w`` (n, 2) (the phase held)."""
+    b = len(P)
+    seg = np.roll(P, -1, axis=0) - P
+    length = np.sqrt((seg ** 2).sum(1) + 1e-30)
+    cum = np.concatenate([[0.0], np.cumsum(length)])
+    L = cum[-1]
+    phase = float(phase) % n
+    rel = (np.arange(n) + phase) / n                 # d s / d L before the wrap
+    s = rel * L
+    wrap = s >= L
+    s = np.where(wrap, s - L, s)
+    dsdL = rel - wrap
+    idx = np.minimum(np.searchsorted(cum[1:], s, side="right"), b - 1)
+    f = (s - cum[idx]) / length[idx]
+    u = P[idx] + f[:, None] * seg[idx]
+    uc = u - u.mean(0)
+    re = float(np.sum(uc * w))
+    im = float(np.sum(uc[:, 0] * w[:, 1] - uc[:, 1] * w[:, 0]))
+    A, B = float(np.sum(uc ** 2)), float(np.sum(w ** 2))
+    c2 = re * re + im * im
+    d = 1.0 - c2 / (A * B)
+    # d d / d u (the mean drops out: w is centred, and so is uc)
+    dc2 = 2.0 * np.stack([re * w[:, 0] + im * w[:, 1], re * w[:, 1] - im * w[:, 0]], 1)
+    gu = -dc2 / (A * B) + (2.0 * c2 / (A * A * B)) * uc
+    # u_i = P_a + f_i seg_a, f_i = (s_i - cum_a) / len_a, s_i = rel_i L (mod L)
+    nxt = (idx + 1) % b
+    gP = np.zeros_like(P)
+    np.add.at(gP, idx, (1.0 - f)[:, None] * gu)
+    np.add.at(gP, nxt, f[:, None] * gu)
+    gf = (gu * seg[idx]).sum(1) / length[idx]
+    g_len = np.bincount(idx, weights=-gf * f, minlength=b)
+    g_cum = np.bincount(idx, weights=-gf, minlength=b)       # cum_a = sum_{j<a} len_j
+    g_len += np.cumsum(g_cum[::-1])[::-1] - g_cum + float(np.sum(gf * dsdL))
+    g_seg = (g_len / length)[:, None] * seg
+    gP += np.roll(g_seg, 1, axis=0) - g_seg
+    return d, gP
 
 
 def procrustes_distance(tile_outline, target_outline, n: int = 120) -> float:
     """Procrustes distance between two closed outlines (b, 2) and (m, 2) (see the module
-    docstring): 0 for the same shape up to rotation, scale, translation and sampling."""
-    u = _prepared(tile_outline, n, "tile_outline")
-    w = _prepared(target_outline, n, "target_outline")
-    return float(max(_shift_scores(u, w).min(), 0.0))
+    docstring): 0 for the same shape up to rotation, scale, translation, sampling and
+    where either outline starts."""
+    P = as_outline(tile_outline, "tile_outline")
+    return best_phase(P, target_samples(target_outline, n))[0]
 
 
 def procrustes_align(tile_outline, target_outline, n: int = 120) -> dict:
     """The similarity that maps the tile outline best onto the target outline.
 
     Returns ``{"distance", "shift", "rotation" (radians), "scale", "translation" (2,)}``:
-    ``target ~ scale * R(rotation) @ p + translation`` for points ``p`` of the tile.
+    ``target ~ scale * R(rotation) @ p + translation`` for points ``p`` of the tile;
+    ``shift`` is the tile's phase (:func:`best_phase`) against the target sampled from its
+    :func:`canonical_start`.
     """
     P = as_outline(tile_outline, "tile_outline")
-    Q = as_outline(target_outline, "target_outline")
-    u0, w0 = resample_closed(P, n), resample_closed(Q, n)
-    mu, mw = u0.mean(0), w0.mean(0)
-    u, w = torch.from_numpy(u0 - mu), torch.from_numpy(w0 - mw)
-    scores = _shift_scores(u, w)
-    k = int(np.argmin(scores))
-    uc = np.roll(u0 - mu, -k, axis=0)
-    wc = w0 - mw
+    Q = canonical_start(as_outline(target_outline, "target_outline"))
+    w0 = resample_closed(Q, n)
+    mw = w0.mean(0)
+    dist, t = best_phase(P, w0 - mw)
+    u0 = resample_closed(P, n, phase=t)
+    mu = u0.mean(0)
+    uc, wc = u0 - mu, w0 - mw
     zu, zw = uc[:, 0] + 1j * uc[:, 1], wc[:, 0] + 1j * wc[:, 1]
     a = np.vdot(zu, zw) / np.vdot(zu, zu).real
     R = np.array([[a.real, -a.imag], [a.imag, a.real]])
-    return {"distance": float(max(scores[k], 0.0)), "shift": k,
-            "rotation": float(np.angle(a)), "scale": float(abs(a)),
-            "translation": mw - R @ mu}
+    return {"distance": dist, "shift": t, "rotation": float(np.angle(a)),
+            "scale": float(abs(a)), "translation": mw - R @ mu}
 
 
 # ------------------------------------------------------------------------------ loading

@@ -807,9 +807,16 @@ def circulation_matrix(mesh: TileMesh, group: GroupSpec | str) -> sp.csr_matrix:
 
 
 SMOOTH_ABS = 0.2 * W_MIN
-"""``|c|`` is smoothed to ``sqrt(c^2 + d^2) - d`` (``d = SMOOTH_ABS``): even (so ``w - w_rev =
+"""``|c|`` is smoothed to ``sqrt(c^2 + d^2) - d`` (``d = SMOOTH_ABS`` for the paper's weight
+range, ``0.2 lo`` for a range ``(lo, hi)``: :func:`smooth_abs_width`): even (so ``w - w_rev =
 2c`` stays exact), zero at ``c = 0`` (no potential: the symmetric weights), and ``w > S - d
->= 0.8 W_MIN > 0`` since ``sqrt(c^2 + d^2) + c > 0``."""
+>= 0.8 lo > 0`` since ``sqrt(c^2 + d^2) + c > 0``."""
+
+
+def smooth_abs_width(weight_range=WEIGHT_RANGE) -> float:
+    """The width ``d`` of the smoothed ``|c|`` of the balanced Laplacian: ``0.2 lo`` (so
+    that every weight stays above ``0.8 lo``; :data:`SMOOTH_ABS` for the paper's range)."""
+    return 0.2 * weight_range_bounds(weight_range)[0]
 
 
 class OrbifoldTutte(torch.nn.Module):
@@ -908,7 +915,8 @@ class OrbifoldTutte(torch.nn.Module):
             phi = self.potential.to(device=w.device, dtype=torch.float64)
             c = torch.zeros(self.n_edges, dtype=torch.float64, device=w.device).index_add(
                 0, row, val * phi[col])
-            w = w + (torch.sqrt(c * c + SMOOTH_ABS ** 2) - SMOOTH_ABS) + c
+            d = smooth_abs_width(self.weight_range)
+            w = w + (torch.sqrt(c * c + d * d) - d) + c
         return w
 
     def forward(self, theta: torch.Tensor | None = None) -> torch.Tensor:
