@@ -844,12 +844,15 @@ class OrbifoldTutte(torch.nn.Module):
         "auto" is "balanced".  Balanced weights are exactly the positive directed weights
         whose in-weight equals the out-weight at every vertex (``c`` a circulation) with
         no drift (``c`` without flux around the lattice, i.e. a co-boundary): the
-        stationary walk is uniform, the drift is ``sum_ij c_ij k_ij = 0``, so the glued
+        continuous-time walk with these rates (generator ``L``) has the uniform law as
+        its stationary law (the discrete walk ``P = D^-1 W`` has the law proportional to
+        the out-weights), the drift is ``sum_ij c_ij k_ij = 0``, so the glued
         harmonic equations, the pinned vertex's included, all hold: every tile is valid.
         Conversely, for any valid tile and positive barycentric weights ``P`` of it, the
         stationary ``pi_i P_ij`` are balanced and drift-free and reproduce the tile:
         every valid tile is reached (up to the range of ``S``), which the symmetric
-        weights do not do.
+        weights do not do; :func:`escherkit.tile.inverse.balanced_theta` gives
+        ``(theta, potential)`` for a tile.
     potential : torch.nn.Parameter (F,) float64 or None
         For ``"balanced"``: one value per face, zero at start; ``None`` otherwise.
 

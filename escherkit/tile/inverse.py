@@ -13,7 +13,13 @@ from scipy.optimize import linprog
 
 from ..groups import isometry as iso
 from .bounds import as_numpy
-from .embedding import WEIGHT_RANGE, theta_from_weights, weight_range_bounds
+from .embedding import (
+    SMOOTH_ABS,
+    WEIGHT_RANGE,
+    circulation_matrix,
+    theta_from_weights,
+    weight_range_bounds,
+)
 
 _EPS = 1e-9
 
@@ -182,3 +188,80 @@ def balanced_weights(system, V, circulation):
     res = linprog(cost, A_eq=A, b_eq=np.zeros(A.shape[0]),
                   bounds=[(1.0, None)] * E + [(None, None)] * F, method="highs")
     return None if res.status != 0 else (res.x[:E], res.x[E:])
+
+
+def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.01):
+    """The inverse into the balanced form: ``(theta, potential)`` for which
+    :class:`~escherkit.OrbifoldTutte` with ``laplacian="balanced"`` (the default of the
+    translation groups) gives the tile V.
+
+    The balanced weights are ``w = S + g(c) + c`` with ``S`` the symmetric weights of
+    theta, ``c = C @ potential`` and ``g(c) = sqrt(c^2 + d^2) - d`` even, so
+    ``(w + w_rev) / 2 = S + g(c)`` and ``(w - w_rev) / 2 = c``.  A linear program finds
+    balanced drift-free weights ``w`` that V solves, ``w - w_rev = 2 C phi``, with
+    ``min(w_ij, w_ji) >= 1`` and the smallest sum;
+    one factor ``s`` then puts every ``S = s (w + w_rev) / 2 - g(s c)`` inside the
+    range (the equations are homogeneous in w: ``s w`` gives the same tile).  ValueError
+    when the tile needs a wider spread of weights than ``weight_range`` holds.
+    """
+    weight_range = WEIGHT_RANGE if weight_range is None else weight_range
+    lo, span = weight_range_bounds(weight_range)
+    hi = lo + span
+    M = harmonic_matrix(system, V)
+    E, F = circulation.shape
+    rev = system.reverse
+    # w = Sa a + C phi: a (one value per undirected edge, on both directions) and phi
+    und = np.nonzero(np.arange(E) < rev)[0]
+    U = len(und)
+    col = np.empty(E, dtype=np.int64)
+    col[und] = np.arange(U)
+    col[rev[und]] = np.arange(U)
+    Sa = sp.csr_matrix((np.ones(E), (np.arange(E), col)), shape=(E, U))
+    C = sp.csr_matrix(circulation)
+    A_eq = sp.hstack([M @ Sa, M @ C]).tocsr()
+    A_ub = sp.hstack([-Sa, -C]).tocsr()                 # a +- c >= 1
+    res = linprog(np.r_[np.ones(U), np.zeros(F)], A_ub=A_ub, b_ub=-np.ones(E), A_eq=A_eq,
+                  b_eq=np.zeros(A_eq.shape[0]), bounds=[(None, None)] * (U + F),
+                  method="highs-ipm")
+    if res.status != 0:
+        raise ValueError("V: expected a valid tile of the group, got one that no balanced "
+                         f"drift-free weights reproduce (linear program: {res.message})")
+    a_u, phi = res.x[:U], res.x[U:]
+    w = Sa @ a_u + C @ phi
+    c = 0.5 * (w - w[rev])
+    a = 0.5 * (w + w[rev])
+    # S(s) = s a - g(s c) lies in [s (a - |c|), s a] = [s min(w, w_rev), s a]
+    low, high = lo * (1 + margin), hi * (1 - margin)
+    s = low / max(float(np.minimum(w, w[rev]).min()), 1e-300)
+    if s * float(a.max()) > high:
+        raise ValueError(f"the tile needs balanced weights spread {a.max():.3g}:1 beyond "
+                         f"the range [{lo:.4g}, {hi:.4g}] ({hi / lo:.3g}:1)")
+    sc = s * c
+    S = s * a - (np.sqrt(sc * sc + SMOOTH_ABS ** 2) - SMOOTH_ABS)
+    S = np.clip(S, low, high)
+    return theta_from_weights(S, weight_range), s * phi
+
+
+def tile_parameters(embedding, V):
+    """Parameters of ``embedding`` (an :class:`~escherkit.OrbifoldTutte`) that give the
+    valid tile V (n, 2, in its canonical frame): ``(theta, potential)``, the potential
+    ``None`` unless the embedding is balanced.  The one place where a tile is turned back
+    into parameters: directed embeddings get :func:`reproducing_theta`, balanced ones
+    :func:`balanced_theta`; a symmetric one the balanced inverse's weights when they are
+    symmetric (else ValueError)."""
+    system, wr = embedding.system, embedding.weight_range
+    if embedding.laplacian == "directed":
+        return reproducing_theta(system, V, weight_range=wr), None
+    if embedding.laplacian == "balanced":
+        return balanced_theta(system, V, circulation_matrix(embedding.mesh, embedding.group),
+                              wr)
+    lo, span = weight_range_bounds(wr)
+    u = symmetric_weights(system, V)
+    if u is None:
+        raise ValueError("V: no symmetric weights reproduce this tile (use laplacian="
+                         "'directed' or 'balanced')")
+    s = lo * 1.01 / u.min()
+    if s * u.max() >= lo + span:
+        raise ValueError(f"the tile needs symmetric weights spread {u.max() / u.min():.3g}:1, "
+                         f"beyond the range {tuple(wr)}")
+    return theta_from_weights(s * u, wr), None
