@@ -270,7 +270,8 @@ def test_shipped_targets():
     assert target_names() == ["bird", "fish", "lizard"]
     for name in target_names():
         image, mask = load_target(name)
-        assert image.shape == (3, 256, 256) and mask.shape == (1, 256, 256)
+        # the drawings are grey: read as one channel (the same pixels)
+        assert image.shape == (1, 256, 256) and mask.shape == (1, 256, 256)
         hard = mask[0].numpy() > 0.5
         assert 0.35 < hard.mean() < 0.65
         assert ndimage.label(hard)[1] == 1

@@ -120,11 +120,12 @@ def test_png_several_components_warns_and_keeps_the_largest(tmp_path):
 
 
 def test_bad_files_are_clear_errors(tmp_path):
-    with pytest.raises(ValueError, match="empty mask"):
+    with pytest.raises(ValueError, match="blank.png': expected a figure, got a picture of one "
+                                         "colour"):
         load_outline(_png(tmp_path / "blank.png", np.zeros((20, 20), dtype=bool)))
     bad = tmp_path / "broken.png"
     bad.write_bytes(b"not a png at all")
-    with pytest.raises(ValueError, match="readable PNG"):
+    with pytest.raises(ValueError, match="broken.png': expected a PNG, JPEG or WebP picture"):
         load_outline(bad)
     bow = tmp_path / "bow.txt"
     bow.write_text("0 0\n4 0\n4 4\n2 -2\n0 4\n")
@@ -138,7 +139,7 @@ def test_bad_files_are_clear_errors(tmp_path):
         load_outline(tmp_path / "nowhere.png")
     other = tmp_path / "shape.bmp"
     other.write_bytes(b"x")
-    with pytest.raises(ValueError, match=r"\.png, \.svg"):
+    with pytest.raises(ValueError, match=r"picture \(\.png, \.jpg, \.webp\), an \.svg"):
         load_outline(other)
 
 

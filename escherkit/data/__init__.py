@@ -1,0 +1,31 @@
+"""Pictures shipped with escherkit: the target pictures in ``targets/`` (grey drawings made
+by ``make_targets.py``, and colour emoji under CC BY 4.0, see ``targets/LICENSE.md``).
+
+The one resolver of shipped target names: :func:`target_names` and :func:`target_path`
+(the guidance, the outline loader and the configs all ask here).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+TARGETS_DIR = Path(__file__).resolve().parent / "targets"
+
+__all__ = ["TARGETS_DIR", "target_names", "target_path"]
+
+
+def target_names() -> list[str]:
+    """Names of the shipped target pictures (e.g. ``"bird"``): the PNG files' stems."""
+    return sorted(p.stem for p in TARGETS_DIR.glob("*.png"))
+
+
+def target_path(name) -> Path | None:
+    """The file of the shipped target ``name``, or None when ``name`` is not one (a
+    path-like or a string naming an existing file is never taken for a name)."""
+    if not isinstance(name, (str, os.PathLike)):
+        return None
+    name = os.fspath(name)
+    if name in target_names():
+        return TARGETS_DIR / f"{name}.png"
+    return None

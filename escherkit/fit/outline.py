@@ -15,18 +15,24 @@ same shape, at most 1.
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..guidance.image_target import TARGETS_DIR, load_target, target_names
+from ..data import target_names, target_path
+from ..guidance.image_target import MAX_TARGET_SIDE, Picture, load_picture
 
 __all__ = [
-    "as_outline", "load_outline", "procrustes_align", "procrustes_distance",
-    "procrustes_loss", "resample_closed", "signed_area", "simplify_outline",
+    "PICTURE_SUFFIXES", "as_outline", "load_outline", "picture_outline", "procrustes_align",
+    "procrustes_distance", "procrustes_loss", "resample_closed", "signed_area", "simplify_outline",
 ]
+
+
+#: File suffixes read as pictures (:func:`escherkit.guidance.image_target.load_picture`).
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp")
 
 
 # ------------------------------------------------------------------------------- checks
@@ -207,15 +213,21 @@ def _mask_outline(mask: np.ndarray, source: str) -> np.ndarray:
     return as_outline(P, source)
 
 
-def _png_outline(path) -> np.ndarray:
-    """Outer contour of the mask that the image guidance uses for the same picture."""
-
-    try:
-        _, mask = load_target(path)
-    except (OSError, ValueError) as err:
-        raise ValueError(f"{path}: expected a readable PNG image, could not read it ({err})") \
-            from err
-    return _mask_outline(mask[0].numpy() > 0.5, str(path))
+def picture_outline(picture: Picture) -> np.ndarray:
+    """The outer contour of the largest component of the picture's figure, (m, 2)
+    counter-clockwise, in the picture's pixel frame: x to the right and y up from its
+    top-left corner, the picture spanning ``[0, W] x [-H, 0]`` (so ``uv = (x / W,
+    1 + y / H)``).  Traced on the figure reduced to at most 1024 pixels a side (as the
+    image guidance sees it); holes are ignored, several components give a warning."""
+    cover = picture.coverage
+    f = math.ceil(max(cover.shape) / MAX_TARGET_SIDE)
+    if f > 1:
+        H, W = cover.shape
+        pad = np.pad(cover, ((0, -H % f), (0, -W % f)))
+        cover = pad.reshape(pad.shape[0] // f, f, pad.shape[1] // f, f).mean(axis=(1, 3))
+    P = _mask_outline(cover > 0.5, picture.source)
+    # (col, -row) of the reduced pixel centres -> the full picture's pixel frame
+    return f * (P + np.array([0.5, -0.5]))
 
 
 def _svg_outline(path: Path, samples_per_segment: int = 16) -> np.ndarray:
@@ -270,9 +282,9 @@ def _text_outline(path: Path) -> np.ndarray:
 def load_outline(target) -> np.ndarray:
     """A target outline (m, 2) float64, counter-clockwise, y up, from
 
-    - a PNG: the outer contour of the largest component of its mask (as the image
-      guidance reads it: the alpha channel, else the pixels darker than near-white);
-      holes are ignored; several components give a warning;
+    - a picture (PNG, JPEG, WebP): :func:`picture_outline` of
+      :func:`~escherkit.guidance.image_target.load_picture` (the figure: the opaque part,
+      or what differs from a plain background), in the picture's pixel frame;
     - an SVG: the first closed path (of its sub-paths the largest);
     - a text file (.txt, .csv, .xy): one ``x y`` pair per line, ``#`` comments;
     - a shipped target name (``bird``, ``fish``, ``lizard``);
@@ -283,18 +295,18 @@ def load_outline(target) -> np.ndarray:
 
     path = Path(target)
     if not path.exists():
-        if str(target) not in target_names():
-            raise ValueError(f"target {str(target)!r}: expected a PNG, SVG or polygon text "
-                             f"file, or a shipped target name ({', '.join(target_names())}); "
-                             "no such file")
-        path = TARGETS_DIR / f"{target}.png"
+        if target_path(target) is None:
+            raise ValueError(f"target {str(target)!r}: expected a picture (PNG, JPEG, WebP), "
+                             f"SVG or polygon text file, or a shipped target name "
+                             f"({', '.join(target_names())}); no such file")
+        path = target_path(target)
     suffix = path.suffix.lower()
-    if suffix == ".png":
-        return _png_outline(path)
+    if suffix in PICTURE_SUFFIXES:
+        return picture_outline(load_picture(path))
     if suffix == ".svg":
         return _svg_outline(path)
     if suffix in (".txt", ".csv", ".xy", ".dat"):
         return _text_outline(path)
-    raise ValueError(f"target {str(path)!r}: expected a .png, .svg or polygon .txt file, got "
-                     f"{suffix or 'no suffix'!r}")
+    raise ValueError(f"target {str(path)!r}: expected a picture (.png, .jpg, .webp), an .svg "
+                     f"or a polygon .txt file, got {suffix or 'no suffix'!r}")
 
