@@ -78,7 +78,7 @@ def main(argv=None) -> list[dict]:
         if args.save:
             from escherkit.fit.escherize import save_fit
 
-            save_fit(best, Path(args.save) / name, None, table, texture_steps=0, overwrite=True)
+            save_fit(best, Path(args.save) / name, None, table, overwrite=True)
         refs = "" if ref is None else f"{ref.distance:9.4f} {ref.distance / best.distance:8.1f}"
         print(f"{name:16s} {len(P):4d} {best.group:>10s} {best.distance:9.4f} "
               f"{str(best.valid):>6s} {wall:7.1f} {cpu:6.1f} {refs}", flush=True)

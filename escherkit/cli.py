@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from .experiments.sweep import RESULTS, sweep
-from .fit.escherize import FitConfig, escherize_groups, save_fit, shape_groups
+from .fit.escherize import FitConfig, escherize_groups, is_picture, save_fit, shape_groups
 from .fit.optimize import OptimizeConfig, legacy_config, optimize, resolve_device
-from .fit.outline import load_outline
+from .fit.outline import load_outline, picture_outline
 from .fit.runs import load_run
 from .groups import get_group, group_names
+from .guidance.image_target import load_picture
 from .io.runfolder import refuse_existing_run
 from .pictures.export import save_png
 from .pictures.tiling import COLOURINGS, tiling_image
@@ -85,19 +87,17 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("escherize", help="target outline or picture -> tiling (offline, "
                        "seconds to a minute on a CPU)")
     e.add_argument("--target", required=True,
-                   help="a PNG (RGBA: alpha is the mask; else non-white is the shape; the "
-                        "outer contour of its largest component), an SVG (its first closed "
-                        "path), a polygon text file (x y per line) or a shipped target name: "
-                        "bird, fish, lizard")
+                   help="a picture: PNG, JPEG or WebP (the figure: its opaque part, else "
+                        "what differs from the plain background around it; the tile's "
+                        "texture is the picture), an SVG (its first closed path), a polygon "
+                        "text file (x y per line) or a shipped target name")
     e.add_argument("--groups", help="comma-separated groups to try (overrides --group); "
                    "the best by procrustes distance is kept")
     e.add_argument("--method", choices=["fit", "render"], default="fit",
                    help="fit: the outline fitted directly (global start + refinement, no "
-                        "rendering), then a short texture fit; render: the paper's raster "
+                        "rendering), the tile's interior cleaned and a picture target "
+                        "carried onto it as its texture; render: the paper's raster "
                         "loop on the picture (default: %(default)s)")
-    e.add_argument("--texture-steps", type=int, default=40,
-                   help="fit: steps of the image guidance for the texture of a picture "
-                        "target, the shape held (0: a flat texture) (default: %(default)s)")
     e.add_argument("--fixed-lattice", action="store_true",
                    help="keep the group's canonical lattice (by default its area-preserving "
                         "shear/stretch is optimised with the tile)")
@@ -263,11 +263,17 @@ def _escherize(args) -> int:
         out = Path(args.out)
         # before the fit's seconds, not after
         refuse_existing_run(out, args.overwrite, legacy_config)
+        picture = None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            target = load_outline(args.target)
-        for w in caught:
-            print(f"warning: {w.message}", file=sys.stderr)
+            if is_picture(args.target):  # read once: its outline, then its texture
+                picture = load_picture(args.target)
+                target = picture_outline(picture)
+            else:
+                target = load_outline(args.target)
+        notes = [str(w.message) for w in caught] + list(getattr(picture, "notes", ()))
+        for note in notes:
+            print(f"warning: {note}", file=sys.stderr)
         kw = {"steps": args.steps} if args.steps is not None else {}
         config = FitConfig(mesh_resolution=args.mesh_resolution, seed=args.seed,
                            weight_range=tuple(args.weight_range),
@@ -287,16 +293,21 @@ def _escherize(args) -> int:
         print(f"escherize {args.target}: {len(target)}-point outline, groups "
               f"{', '.join(groups)}")
         best, table = escherize_groups(target, groups, config, progress=progress)
-        result = save_fit(best, out, args.target, table, texture_steps=args.texture_steps,
+        t_fit = time.perf_counter()
+        result = save_fit(best, out, args.target, table, picture=picture, outline=target,
                           render_size=args.resolution, texture_size=args.texture_size,
-                          extra={"seconds": time.perf_counter() - t0},
-                          overwrite=args.overwrite)
+                          extra={"seconds": t_fit - t0}, overwrite=args.overwrite)
     except (RuntimeError, *BAD_INPUT) as err:
         return _error(err)
     except KeyboardInterrupt:
         return 130
+    q = json.loads((result.run_dir / "result.json").read_text())["quality"]
+    colour = f", colour error {q['colour_error']:.3f}" if "colour_error" in q else ""
     print(f"best: {best.group}, procrustes distance {best.distance:.4f}\n{result.report}\n"
-          f"results in {result.run_dir} ({time.perf_counter() - t0:.1f} s)")
+          f"mesh: slivers {100 * q['slivers']:.1f}% (angle < 5 deg), texture stretch "
+          f"{q['stretch']:.2f} ({100 * q['stretch_above_4']:.1f}% of the area beyond 4:1)"
+          f"{colour}\nresults in {result.run_dir} ({time.perf_counter() - t0:.1f} s: fit "
+          f"{t_fit - t0:.1f} s, clean + map + save {time.perf_counter() - t_fit:.2f} s)")
     return 0
 
 

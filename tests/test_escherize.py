@@ -178,19 +178,19 @@ def test_save_fit_is_a_run_folder_writer_like_optimize(tmp_path):
 
     r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
     out = tmp_path / "run"
-    save_fit(r, out, texture_steps=0, table=[{"group": "442"}])
+    save_fit(r, out, table=[{"group": "442"}])
     result = json.loads((out / "result.json").read_text())
     assert result["groups_tried"] == [{"group": "442"}] and result["valid"] is True
     assert not (out / INCOMPLETE).exists() and not (out / LOCK).exists()
     assert ek.load_run(out).report.ok
     with pytest.raises(FileExistsError, match="holds a run already"):
-        save_fit(r, out, texture_steps=0)
-    save_fit(r, out, texture_steps=0, overwrite=True)
+        save_fit(r, out)
+    save_fit(r, out, overwrite=True)
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "config.json").write_text('{"mine": 1}')
     with pytest.raises(RunFolderError, match="not written by escherkit"):
-        save_fit(r, foreign, texture_steps=0, overwrite=True)
+        save_fit(r, foreign, overwrite=True)
     assert (foreign / "config.json").read_text() == '{"mine": 1}'
 
 

@@ -34,7 +34,6 @@ import contextlib
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sla
@@ -43,12 +42,9 @@ import torch
 
 from ..groups import get_group, group_names
 from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
-from ..guidance.image_target import target_names
-from ..io.runfolder import RunLock, refuse_existing_run
 from ..tile.checks import check_tile
 from ..tile.embedding import OrbifoldTutte, tutte_system, weight_range_bounds
 from ..tile.mesh import _shape_corners, make_mesh
-from .optimize import OptimizeConfig, TileOptimizer, legacy_config, save_result
 from .outline import (
     _shift_scores,
     as_outline,
@@ -57,9 +53,10 @@ from .outline import (
     procrustes_loss,
     resample_closed,
 )
+from .saving import is_picture, save_fit
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
-           "fit_optimizer", "global_starts", "save_fit", "shape_groups"]
+           "global_starts", "is_picture", "save_fit", "shape_groups"]
 
 
 def shape_groups() -> list[str]:
@@ -652,72 +649,3 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))
     return best, table
-
-
-# ------------------------------------------------------------------------- run folders
-def _is_picture(target) -> bool:
-
-    if not isinstance(target, (str, Path)):
-        return False
-    return str(target) in target_names() or Path(target).suffix.lower() == ".png"
-
-
-def fit_optimizer(fit: FitResult, target=None, texture_steps: int = 0, render_size: int = 128,
-                  texture_size: int = 128, grey: float = 0.9, seed: int = 0):
-    """A :class:`~escherkit.TileOptimizer` holding the fitted tile (theta, lattice, phi).
-
-    For a picture target (a PNG or a shipped name) the texture is then fitted for
-    ``texture_steps`` steps by the image guidance with the shape held (only the texture
-    moves); otherwise, or with 0 steps, the texture is a flat ``grey``.
-    """
-
-    picture = _is_picture(target) and texture_steps > 0
-    spec = {"kind": "image", "target": str(target)} if picture else \
-        {"kind": "outline", "target": None if target is None or not isinstance(
-            target, (str, Path)) else str(target)}
-    cfg = OptimizeConfig(
-        group=fit.group, guidance=spec, mesh_resolution=fit.mesh.resolution,
-        render_size=render_size, batch_size=1, steps=texture_steps if picture else 0,
-        texture_size=texture_size, random_background=False, texture_drop=0.0,
-        augment=False, optimize_geometry=False, lattice=fit.config.lattice,
-        weight_range=list(fit.config.weight_range), seed=seed, lr_texture=0.05)
-    opt = TileOptimizer(cfg, guidance=None if picture else [_FlatGuidance()])
-    with torch.no_grad():
-        opt.embedding.theta.copy_(torch.from_numpy(fit.theta))
-        if len(opt.lattice_params):
-            opt.lattice_params.copy_(torch.from_numpy(fit.lattice_params))
-        opt.phi.fill_(fit.phi)
-        opt.texture_logits.fill_(math.log(grey - 0.05) - math.log(0.95 - grey))
-    if picture:
-        for _ in range(texture_steps):
-            opt.step()
-    return opt
-
-
-class _FlatGuidance:
-    """Guidance of a run whose texture is flat (an outline target has no picture)."""
-
-    def __call__(self, images, alpha=None):
-        raise RuntimeError("an outline target has no picture to fit a texture to")
-
-
-def save_fit(fit: FitResult, out_dir, target=None, table=None, texture_steps: int = 40,
-             render_size: int = 128, texture_size: int = 128, tiling_size: int = 1024,
-             extra: dict | None = None, overwrite: bool = False):
-    """Write ``fit`` as a normal run folder (see :func:`escherkit.fit.optimize`; loadable with
-    :func:`escherkit.load_run`), with the fit's numbers and the table of every group
-    tried in result.json.  Like :func:`escherkit.fit.optimize` it holds the folder's lock,
-    refuses a folder that holds a run unless ``overwrite``, and never overwrites a
-    ``config.json`` that escherkit did not write."""
-
-    out_dir = Path(out_dir)
-    refuse_existing_run(out_dir, overwrite, legacy_config)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fields = {"procrustes_distance": fit.distance, "group": fit.group,
-              "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
-              "target": None if not isinstance(target, (str, Path)) else str(target),
-              "groups_tried": table or [], **(extra or {})}
-    with RunLock(out_dir), single_thread():
-        refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that the folder is ours
-        opt = fit_optimizer(fit, target, texture_steps, render_size, texture_size)
-        return save_result(opt, out_dir, tiling_size=tiling_size, extra=fields)

@@ -666,57 +666,76 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
     """Write the run's results into ``run_dir`` and return them (``extra``: more entries
     for result.json)."""
 
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     with torch.no_grad():
         V = opt.vertices().detach().cpu().numpy()
         tex = opt.texture().detach().cpu().numpy()
-    phi = float(opt.phi.detach())
     group = opt.deformed_group()
-    report = check_tile(opt.mesh, group, V)
+    params = {"theta": opt.embedding.theta.detach().clone(), **_potential(opt.embedding),
+              "phi": opt.phi.detach().clone(), "lattice": opt.lattice_params.detach().clone(),
+              "texture_logits": opt.texture_logits.detach().cpu().clone()}
+    summary = {"steps": opt.step_count,
+               "lattice_params": opt.lattice_params.detach().tolist(),
+               "final_loss": opt.history[-1]["loss"] if opt.history else None,
+               **(extra or {})}
+    report = write_run(run_dir, opt.config, opt.mesh, V, group, float(opt.phi.detach()),
+                       tex, params, opt.history, summary, tiling_size=tiling_size,
+                       note=f"saving the results of step {opt.step_count}")
+    return OptimizeResult(opt.mesh, group, V, float(opt.phi.detach()),
+                          opt.embedding.theta.detach().numpy(), tex, list(opt.history),
+                          report, Path(run_dir), opt.config,
+                          _potential(opt.embedding).get("potential"))
+
+
+def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: float,
+              texture: np.ndarray, params: dict, history: list, summary: dict,
+              tiling_size: int = 1024, report: TileReport | None = None,
+              note: str = "saving the results") -> TileReport:
+    """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
+    mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
+    the validity numbers), the folder marked INCOMPLETE until the last is written.
+
+    ``V`` (n, 2) is the tile of ``group`` (deformed), ``mesh.uv`` its texture coordinates
+    into ``texture`` (C, H, W) in [0, 1]; ``params`` the tensors of params.pt.  The tile
+    is checked (:func:`escherkit.check_tile`) unless its ``report`` is given; an invalid
+    one is refused before anything is written.  The caller holds the folder's lock.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    report = check_tile(mesh, group, V) if report is None else report
     if not report.ok:
         raise RuntimeError(f"refusing to save an invalid tile: {report}")
     # until result.json is written the folder is marked incomplete (a run killed while
     # saving is not taken for a finished one)
-    mark_incomplete(run_dir, f"saving the results of step {opt.step_count}")
-    atomic_write_text(run_dir / "config.json", config_json(opt.config.to_dict()))
-    atomic_torch_save({"theta": opt.embedding.theta.detach().clone(),
-                        **_potential(opt.embedding),
-                        "phi": opt.phi.detach().clone(),
-                        "lattice": opt.lattice_params.detach().clone(),
-                        "texture_logits": opt.texture_logits.detach().cpu().clone()},
-                       run_dir / "params.pt")
-    _write_history(run_dir / "history.csv", opt.history)
-    save_png(run_dir / "texture.png", np.moveaxis(tex, 0, -1))
-    tile = tile_picture(opt, size=512)
-    save_png(run_dir / "tile.png", tile)
-    save_obj(run_dir / "mesh.obj", opt.mesh, V, texture=tex)
-    img = tiling_image(opt.mesh, V, torch.from_numpy(tex), group, phi=phi,
-                       size=tiling_size)
-    save_png(run_dir / "tiling.png", img)
+    mark_incomplete(run_dir, note)
+    atomic_write_text(run_dir / "config.json", config_json(config.to_dict()))
+    atomic_torch_save(params, run_dir / "params.pt")
+    _write_history(run_dir / "history.csv", history)
+    save_png(run_dir / "texture.png", np.moveaxis(texture, 0, -1))
+    save_png(run_dir / "tile.png", tile_picture(mesh, V, texture, phi, size=512))
+    save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
+    tex = torch.from_numpy(np.ascontiguousarray(texture, dtype=np.float32))
+    save_png(run_dir / "tiling.png", tiling_image(mesh, V, tex, group, phi=phi,
+                                                  size=tiling_size))
     ppu = 512 / float(np.max(np.ptp(V, axis=0)))
-    picture = render_tile_image(opt.mesh, V, torch.from_numpy(tex), pixels_per_unit=ppu)
-    save_tiling_svg(run_dir / "tiling.svg", opt.mesh, V, group, tile_png=picture, phi=phi)
-    summary = {"steps": opt.step_count, "phi": phi, "lattice": group.linear.tolist(),
-               "lattice_params": opt.lattice_params.detach().tolist(), "valid": report.ok,
-               "flipped": report.flipped, "boundary_residual": report.boundary_residual,
-               "overlap": report.overlap, "gap": report.gap,
-               "final_loss": opt.history[-1]["loss"] if opt.history else None}
-    summary.update(extra or {})
-    atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
+    picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu)
+    save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi)
+    out = {"steps": 0, "phi": phi, "lattice": group.linear.tolist(), "valid": report.ok,
+           "flipped": report.flipped, "boundary_residual": report.boundary_residual,
+           "overlap": report.overlap, "gap": report.gap, **summary}
+    atomic_write_text(run_dir / "result.json", json.dumps(out, indent=2))
     mark_complete(run_dir)
-    return OptimizeResult(opt.mesh, group, V, phi, opt.embedding.theta.detach().numpy(),
-                          tex, list(opt.history), report, run_dir, opt.config,
-                          _potential(opt.embedding).get("potential"))
+    return report
 
 
-def tile_picture(opt: TileOptimizer, size: int = 512) -> np.ndarray:
-    """(size, size, 4) RGBA float image of the textured tile, rotated by phi."""
+def tile_picture(mesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:
+    """(size, size, 4) RGBA float image of the textured tile ``V`` (``mesh.uv`` into
+    ``texture`` (C, H, W)), rotated by ``phi``, on white."""
     with torch.no_grad():
-        V = opt.vertices().to(torch.float32)
-        cam = frame_tile(V, size, size, margin=0.04, phi=opt.phi.detach().to(torch.float32))
-        out = render_tiles(V, opt.faces.cpu(), opt.uv.cpu(), opt.texture().cpu(), cam, size,
-                           size, background=1.0)
+        V = torch.as_tensor(np.asarray(V), dtype=torch.float32)
+        tex = torch.as_tensor(np.asarray(texture), dtype=torch.float32)
+        cam = frame_tile(V, size, size, margin=0.04, phi=torch.tensor(float(phi)))
+        out = render_tiles(V, torch.as_tensor(mesh.faces), torch.as_tensor(
+            mesh.uv, dtype=torch.float32), tex, cam, size, size, background=1.0)
     img = out.image[0].cpu()
     if img.shape[0] == 1:
         img = img.expand(3, -1, -1)
@@ -890,7 +909,8 @@ class LiveView:
         with torch.no_grad():
             V = opt.vertices().detach().cpu().numpy()
             tex = opt.texture().detach().cpu()
-        self.tile.value = png_bytes(tile_picture(opt, self.size))
+        self.tile.value = png_bytes(tile_picture(opt.mesh, V, tex.numpy(), float(
+            opt.phi.detach()), self.size))
         self.tiling.value = png_bytes(tiling_image(opt.mesh, V, tex, opt.deformed_group(),
                                                    phi=float(opt.phi.detach()),
                                                    size=self.size))

@@ -11,6 +11,7 @@ Nothing in the folder is executed: ``params.pt`` is read with
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -25,7 +26,7 @@ from ..io.runfolder import INCOMPLETE, RUN_FILES, load_pt, read_config_dict
 from ..tile.checks import check_tile
 from ..tile.embedding import OrbifoldTutte
 from ..tile.mesh import TileMesh, make_mesh
-from .optimize import OptimizeConfig, legacy_config
+from .optimize import OptimizeConfig, TileOptimizer, legacy_config
 
 
 @dataclass(eq=False)
@@ -147,7 +148,7 @@ def load_run(run_dir) -> Run:
         raise ValueError(f"{run_dir}: config.json or result.json is not valid JSON ({err})"
                          ) from err
     params = load_pt(run_dir / "params.pt", "parameters")
-    for key in ("theta", "phi", "texture_logits"):
+    for key in ("theta", "phi", "texture_logits" if "texture" not in params else "texture"):
         if key not in params:
             raise ValueError(f"{run_dir / 'params.pt'}: expected a tensor {key!r}, got keys "
                              f"{sorted(params)}")
@@ -164,6 +165,7 @@ def load_run(run_dir) -> Run:
     else:
         group = base.deformed(lattice_matrix(base, lattice_params.to(torch.float64)).numpy())
 
+    mesh = _with_uv(mesh, params.get("uv"), run_dir)
     V, F = read_obj_vertices(run_dir / "mesh.obj")
     if V.shape != (mesh.n_vertices, 2) or not np.array_equal(F, mesh.faces):
         raise ValueError(f"{run_dir / 'mesh.obj'}: expected the config's mesh "
@@ -186,11 +188,69 @@ def load_run(run_dir) -> Run:
     if err > 1e-9 * scale:
         raise ValueError(f"{run_dir}: mesh.obj is not the tile of params.pt and config.json "
                          f"(largest difference {err:.3g}); the files come from different runs")
-    texture = (0.05 + 0.9 * torch.sigmoid(params["texture_logits"].float())).numpy()
+    texture = _texture(params, run_dir)
     return Run(mesh=mesh, V=V, group=group, phi=float(params["phi"]), texture=texture,
                config=config, theta=theta.numpy(), lattice=group.linear.copy(), result=result,
                run_dir=run_dir, history=read_history(run_dir / "history.csv"),
                potential=None if emb.potential is None else emb.potential.detach().numpy())
+
+
+def _with_uv(mesh: TileMesh, uv, run_dir: Path) -> TileMesh:
+    """``mesh`` with the run's own texture coordinates (params.pt ``uv``: a picture mapped
+    onto the tile), or as made."""
+    if uv is None:
+        return mesh
+    if not isinstance(uv, torch.Tensor) or tuple(uv.shape) != (mesh.n_vertices, 2) or \
+            not torch.isfinite(uv).all():
+        raise ValueError(f"{run_dir / 'params.pt'}: expected uv of shape "
+                         f"({mesh.n_vertices}, 2), finite, got "
+                         f"{tuple(getattr(uv, 'shape', ()))}")
+    return dataclasses.replace(mesh, uv=uv.to(torch.float64).numpy())
+
+
+def _texture(params: dict, run_dir: Path) -> np.ndarray:
+    """(C, H, W) float32 texture: a picture's own pixels (``texture``, uint8) or the
+    raster loop's ``0.05 + 0.9 sigmoid(texture_logits)``."""
+    if "texture" in params:
+        tex = params["texture"]
+        if not isinstance(tex, torch.Tensor) or tex.dtype != torch.uint8 or tex.ndim != 3 \
+                or tex.shape[0] not in (1, 3):
+            raise ValueError(f"{run_dir / 'params.pt'}: expected a texture (C, H, W) uint8, "
+                             f"C = 1 or 3, got {getattr(tex, 'dtype', type(tex).__name__)} "
+                             f"{tuple(getattr(tex, 'shape', ()))}")
+        return tex.numpy().astype(np.float32) / 255.0
+    return (0.05 + 0.9 * torch.sigmoid(params["texture_logits"].float())).numpy()
+
+
+def optimizer_from_run(run: Run, **changes):
+    """A :class:`~escherkit.TileOptimizer` that goes on from a finished run: its config
+    with ``changes`` (e.g. ``steps``, ``guidance``, ``lr_theta``), the run's theta,
+    potential, lattice and rotation (the tile exactly), its texture coordinates, and its
+    texture as the loop's texture (a picture's pixels enter the loop's range [0.05,
+    0.95]; a different ``texture_size`` resamples it)."""
+    config = OptimizeConfig.from_dict({**run.config.to_dict(), **changes})
+    opt = TileOptimizer(config)
+    with torch.no_grad():
+        opt.embedding.theta.copy_(torch.from_numpy(run.theta))
+        if opt.embedding.potential is not None and run.potential is not None:
+            opt.embedding.potential.copy_(torch.from_numpy(run.potential))
+        if len(opt.lattice_params):
+            params = load_pt(run.run_dir / "params.pt", "parameters")
+            if "lattice" in params:
+                opt.lattice_params.copy_(params["lattice"].to(torch.float64))
+        opt.phi.fill_(run.phi)
+        tex = torch.from_numpy(run.texture)[None]
+        T = config.texture_size
+        if tuple(tex.shape[-2:]) != (T, T):
+            tex = torch.nn.functional.interpolate(tex, size=(T, T), mode="area")
+        tex = tex[0].clamp(0.05 + 1e-4, 0.95 - 1e-4)
+        if tex.shape[0] != config.channels:
+            tex = tex.mean(0, keepdim=True).expand(config.channels, -1, -1)
+        p = (tex - 0.05) / 0.9
+        opt.texture_logits.copy_((torch.log(p) - torch.log1p(-p)).to(opt.device))
+    opt.mesh = run.mesh
+    opt.uv = torch.as_tensor(run.mesh.uv, dtype=torch.float32, device=opt.device)
+    return opt
 
 
 def read_history(path) -> list[dict]:

@@ -209,7 +209,7 @@ def _figure(pixels: np.ndarray, alpha: np.ndarray | None, where: str):
     ring = _border(img)
     colour = np.median(ring, axis=1)
     near = np.abs(img - colour[:, None, None]).max(axis=0) <= BACKGROUND_TOLERANCE
-    shown = tuple(int(round(255 * c)) for c in colour)
+    shown = tuple(int(round(255 * c)) for c in np.broadcast_to(colour, (3,)))
     if _border(near).mean() < 0.5:
         raise ValueError(f"{where}: expected a figure on a plain background or a transparent "
                          f"one, got a border of no one colour (its median colour {shown} "

@@ -393,7 +393,7 @@ def clean_interior(mesh, V, iterations: int = 40, area_weight: float = 0.1,
     return _minimise(problem, V, iterations, tol)
 
 
-def fit_map(F, source, start, goal_index, goal, pull: float = 1e3, iterations: int = 40,
+def fit_map(F, source, start, goal_index, goal, pull: float = 10.0, iterations: int = 40,
             tol: float = 1e-6, scale: float = 1.0) -> np.ndarray:
     """A low-distortion map of the mesh ``source`` (n, 2) whose vertices ``goal_index``
     go to ``goal`` (k, 2): minimises the symmetric Dirichlet energy of the map from

@@ -1,0 +1,305 @@
+"""The fitted tile made clean, carried back into the always-valid space, textured with the
+target picture, and written as a run folder.
+
+After the outline fit (:mod:`escherkit.fit.escherize`) the tile's boundary is fitted but
+its interior is whatever the boundary's weights left (fans of slivers).  Saving it:
+
+1. **A clean interior** (:func:`escherkit.tile.quality.clean_interior`): the interior
+   vertices re-placed by a fold-free minimisation of the conformal distortion from the
+   mesh's rest triangles, the fitted boundary held.  No triangle folds and the boundary
+   is the fitted one, so the tile is valid for the whole tiling.
+2. **Back to parameters** (:func:`escherkit.tile.inverse.tile_parameters`): theta (and,
+   for the translation groups, the potential of the balanced form) that give exactly
+   that tile, so the run folder is a point of the always-valid space: ``load_run`` gives
+   it back, the raster loop or SDS goes on from it
+   (:func:`escherkit.fit.runs.optimizer_from_run`).
+3. **The picture carried** (:func:`carry_picture`, picture targets only): the tile's
+   outline is put onto the picture's by the best similarity (procrustes), every boundary
+   vertex is pulled to its point of the picture's outline and the whole mesh mapped into
+   the picture by a fold-free minimisation of the symmetric Dirichlet energy (as rigid
+   as possible) from the aligned tile; the texture is the picture itself, cropped to
+   what the map covers and padded to a square (outside the figure its nearest colour),
+   at its own resolution, colour or grey; ``mesh.obj``'s ``vt`` index it.  Outline
+   targets (SVG, text, arrays) keep a flat texture.
+4. **Measured** (:mod:`escherkit.tile.quality`): slivers, texture stretch, the share of
+   area stretched beyond 4:1, the colour error; in result.json and returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..data import target_path
+from ..groups import get_group
+from ..guidance.image_target import Picture, load_picture
+from ..io.runfolder import RunLock, refuse_existing_run
+from ..tile.checks import check_tile
+from ..tile.embedding import OrbifoldTutte
+from ..tile.inverse import tile_parameters
+from ..tile.quality import clean_interior, colour_error, fit_map, mesh_quality
+from .optimize import OptimizeConfig, OptimizeResult, legacy_config, write_run
+from .outline import PICTURE_SUFFIXES, picture_outline, procrustes_align, resample_closed
+
+__all__ = ["SavedTile", "carry_picture", "is_picture", "prepare_tile", "save_fit"]
+
+
+def is_picture(target) -> bool:
+    """Whether ``target`` names a picture: a shipped target or a PNG, JPEG or WebP file."""
+    if isinstance(target, Picture):
+        return True
+    if not isinstance(target, (str, Path)):
+        return False
+    return target_path(target) is not None or Path(target).suffix.lower() in PICTURE_SUFFIXES
+
+
+@dataclass
+class SavedTile:
+    """What :func:`save_fit` writes: the tile of the (deformed) ``group``, its parameters,
+    texture coordinates, texture and numbers."""
+
+    mesh: object                 # TileMesh, with the tile's own uv
+    V: np.ndarray                # (n, 2) the tile (lattice map applied)
+    group: object                # the deformed group
+    theta: np.ndarray
+    potential: np.ndarray | None
+    lattice_params: np.ndarray
+    phi: float
+    texture: np.ndarray          # (C, H, W) float32 in [0, 1]
+    picture: bool                # the texture is the target picture (uint8 in params.pt)
+    report: object               # TileReport
+    quality: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------- the picture map
+def _outline_at(W: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points of the closed outline W (m, 2), densely resampled, at arc-length fractions
+    t (any reals, taken mod 1)."""
+    M = len(W)
+    u = np.mod(t, 1.0) * M
+    i = np.floor(u).astype(np.int64) % M
+    f = (u - np.floor(u))[:, None]
+    return (1 - f) * W[i] + f * W[(i + 1) % M]
+
+
+def _boundary_goals(P: np.ndarray, outline: np.ndarray, align: dict, n: int) -> np.ndarray:
+    """The point of ``outline`` matched to each boundary vertex P (b, 2): the aligned
+    outlines paired by arc length, the phase refined from procrustes' whole-sample shift
+    to a continuous one (golden-section search)."""
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    f = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+    R = _rotation(align["rotation"]) * align["scale"]
+    TP = P @ R.T + align["translation"]
+    Wd = resample_closed(outline, 2048)
+
+    def cost(phase):
+        return float(((TP - _outline_at(Wd, f - phase)) ** 2).sum())
+
+    lo, hi = (align["shift"] - 1.0) / n, (align["shift"] + 1.0) / n
+    g = (math.sqrt(5) - 1) / 2
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    ca, cb = cost(a), cost(b)
+    for _ in range(40):
+        if ca < cb:
+            hi, b, cb = b, a, ca
+            a = hi - g * (hi - lo)
+            ca = cost(a)
+        else:
+            lo, a, ca = a, b, cb
+            b = lo + g * (hi - lo)
+            cb = cost(b)
+    return _outline_at(Wd, f - 0.5 * (lo + hi))
+
+
+def _rotation(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+def _bleed(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``pixels`` (C, h, w) with every pixel outside ``mask`` given the colour of the
+    nearest pixel inside it (the figure's own pixels unchanged)."""
+    from scipy import ndimage
+
+    if mask.all() or not mask.any():
+        return pixels
+    _, (ri, ci) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    return pixels[:, ri, ci]
+
+
+def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
+                  n: int = 120, margin: int = 2):
+    """Map the tile into the picture: returns ``(uv (n, 2), texture (C, T, T) uint8,
+    align)``.
+
+    ``outline`` is the picture's outline in its pixel frame
+    (:func:`escherkit.fit.outline.picture_outline`), ``tile`` (n, 2) the tile with
+    every triangle counter-clockwise.  ``align`` is the similarity ``p -> scale R p +
+    translation`` that puts the tile's outline best onto the picture's
+    (:func:`~escherkit.fit.outline.procrustes_align`).  The map starts from the aligned
+    tile and pulls every boundary vertex onto its point of the picture's outline while
+    keeping the triangles as rigid as it can (no triangle folds); the texture is the
+    square of side ``T`` around what the map covers, cut from the picture (padded where
+    it runs past the picture's edge), the pixels outside the figure taking their
+    nearest figure colour; ``uv`` is in [0, 1].  ``align["crop"]`` is ``(column, row,
+    T)``: the texture's top-left pixel is the picture's pixel (row, column).
+    """
+    loop = mesh.boundary_loop
+    align = procrustes_align(tile[loop], outline, n)
+    R = _rotation(align["rotation"]) * align["scale"]
+    start = tile @ R.T + align["translation"]
+    goal = _boundary_goals(tile[loop], outline, align, n)
+    px = fit_map(mesh.faces, tile, start, loop, goal, scale=align["scale"])
+    # the square crop around the map, in pixel rows/columns (y up -> row = -y)
+    cols, rows = px[:, 0], -px[:, 1]
+    c0, c1 = math.floor(cols.min()) - margin, math.ceil(cols.max()) + margin
+    r0, r1 = math.floor(rows.min()) - margin, math.ceil(rows.max()) + margin
+    T = max(c1 - c0, r1 - r0)
+    c0 -= (T - (c1 - c0)) // 2
+    r0 -= (T - (r1 - r0)) // 2
+    W, H = picture.size
+    pad = max(0, -c0, -r0, c0 + T - W, r0 + T - H)
+    pix = np.pad(picture.pixels, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
+    mask = np.pad(picture.mask, pad)
+    sl = (slice(r0 + pad, r0 + pad + T), slice(c0 + pad, c0 + pad + T))
+    texture = _bleed(pix[:, sl[0], sl[1]], mask[sl])
+    uv = np.stack([(cols - c0) / T, 1.0 - (rows - r0) / T], axis=1)
+    return uv, np.ascontiguousarray(texture), {**align, "crop": (c0, r0, T)}
+
+
+# ----------------------------------------------------------------------- the saved tile
+def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None = None,
+                 clean: bool = True, texture_size: int = 128, grey: float = 0.9) -> SavedTile:
+    """The tile :func:`save_fit` writes (steps 1-4 of the module docs), without writing.
+
+    ``picture``: the target picture (its outline ``outline`` in the picture's pixel frame,
+    by default :func:`~escherkit.fit.outline.picture_outline`); None: a flat ``grey``
+    texture of ``texture_size`` pixels a side on the mesh's rest uv.
+    """
+    seconds, notes = {}, []
+    t0 = time.perf_counter()
+    g = get_group(fit.group)
+    A = fit.A
+    mesh = fit.mesh
+    deformed = g.deformed(A) if fit.config.lattice and len(fit.lattice_params) else g
+    emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
+    emb.requires_grad_(False)
+    tile = fit.V @ A.T
+    theta, potential = fit.theta, None
+    if clean:
+        cleaned = clean_interior(mesh, tile)
+        seconds["clean"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        try:
+            theta, potential = tile_parameters(emb, cleaned @ np.linalg.inv(A).T)
+        except ValueError as err:  # beyond the weight range: keep the fit's own tile
+            notes.append(f"clean interior not representable ({err}); kept the fit's")
+            theta, potential = fit.theta, None
+        seconds["inverse"] = time.perf_counter() - t1
+    with torch.no_grad():
+        if potential is not None and emb.potential is not None:
+            emb.potential.copy_(torch.from_numpy(potential))
+        V = emb(torch.from_numpy(theta)).numpy() @ A.T
+    report = check_tile(mesh, deformed, V)
+    if not report.ok and clean:  # never expected: fall back to the fit's valid tile
+        notes.append(f"clean interior refused by check_tile ({report}); kept the fit's")
+        theta, potential = fit.theta, None
+        with torch.no_grad():
+            if emb.potential is not None:
+                emb.potential.zero_()
+            V = emb(torch.from_numpy(theta)).numpy() @ A.T
+        report = check_tile(mesh, deformed, V)
+    t2 = time.perf_counter()
+    phi = float(fit.phi)
+    quality = {}
+    if picture is not None:
+        outline = picture_outline(picture) if outline is None else outline
+        uv, pixels, align = carry_picture(mesh, V, outline, picture)
+        texture = pixels.astype(np.float32) / 255.0
+        phi = float(align["rotation"])
+        R = _rotation(align["rotation"]) * align["scale"]
+        img = np.concatenate([picture.image(), picture.coverage[None]], axis=0)
+        quality["colour_error"] = colour_error(
+            mesh.faces, V, uv, texture, img, lambda p: p @ R.T + align["translation"])
+        mesh = _with_uv(mesh, uv)
+    else:
+        texture = np.full((1, texture_size, texture_size), grey, dtype=np.float32)
+    seconds["map"] = time.perf_counter() - t2
+    quality.update(mesh_quality(mesh, V, mesh.uv, texture.shape[1:]))
+    return SavedTile(mesh, V, deformed, np.asarray(theta), potential,
+                     np.asarray(fit.lattice_params), phi, texture, picture is not None,
+                     report, quality, seconds, notes)
+
+
+def _with_uv(mesh, uv):
+    return dataclasses.replace(mesh, uv=np.asarray(uv, dtype=np.float64))
+
+
+def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = None,
+             outline: np.ndarray | None = None, tiling_size: int = 1024,
+             render_size: int = 128, texture_size: int = 128, extra: dict | None = None,
+             overwrite: bool = False, clean: bool = True) -> OptimizeResult:
+    """Write ``fit`` (a :class:`~escherkit.fit.escherize.FitResult`) as a run folder that
+    :func:`escherkit.load_run` reads: the clean tile, its parameters, the target picture
+    as its texture (see the module docs), the fit's numbers, the quality numbers
+    (``quality``: slivers, stretch, stretch_above_4, colour_error) and the table of every
+    group tried in result.json.
+
+    ``picture``: the target picture already read (a picture target is read once); by
+    default read from ``target`` when that names a picture (a shipped name, PNG, JPEG,
+    WebP).  Like :func:`escherkit.fit.optimize` it holds the folder's lock, refuses a
+    folder that holds a run unless ``overwrite``, and never overwrites a ``config.json``
+    that escherkit did not write.
+    """
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    refuse_existing_run(out_dir, overwrite, legacy_config)
+    if picture is None and is_picture(target):
+        picture = load_picture(target)
+    saved = prepare_tile(fit, picture, outline, clean, texture_size)
+    shown = None if not isinstance(target, (str, Path)) else str(target)
+    spec = {"kind": "image", "target": picture.source} if saved.picture else \
+        {"kind": "outline", "target": shown}
+    T = saved.texture.shape[-1]
+    config = OptimizeConfig(
+        group=fit.group, guidance=spec, mesh_resolution=fit.mesh.resolution,
+        render_size=render_size, batch_size=1, steps=0, texture_size=min(T, 4096),
+        rgb=saved.texture.shape[0] == 3, random_background=False, texture_drop=0.0,
+        augment=False, lattice=fit.config.lattice,
+        weight_range=list(fit.config.weight_range), seed=fit.config.seed, lr_texture=0.05,
+        check_files=False)
+    params = {"theta": torch.from_numpy(saved.theta.copy()),
+              "phi": torch.tensor(saved.phi, dtype=torch.float64),
+              "lattice": torch.from_numpy(saved.lattice_params.copy())}
+    if saved.potential is not None:
+        params["potential"] = torch.from_numpy(saved.potential.copy())
+    if saved.picture:
+        params["texture"] = torch.from_numpy(np.round(saved.texture * 255).astype(np.uint8))
+        params["uv"] = torch.from_numpy(saved.mesh.uv.copy())
+    else:
+        grey = float(saved.texture.flat[0])
+        params["texture_logits"] = torch.full(saved.texture.shape, math.log(
+            grey - 0.05) - math.log(0.95 - grey), dtype=torch.float32)
+    fields = {"procrustes_distance": fit.distance, "group": fit.group,
+              "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
+              "target": shown, "texture": "picture" if saved.picture else "flat",
+              "quality": saved.quality, "notes": saved.notes,
+              "lattice_params": saved.lattice_params.tolist(),
+              "groups_tried": table or [], **(extra or {})}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with RunLock(out_dir):
+        refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that it is ours
+        t1 = time.perf_counter()
+        fields["save_seconds"] = {**saved.seconds, "prepare": t1 - t0}
+        report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
+                           saved.texture, params, [], fields, tiling_size=tiling_size,
+                           report=saved.report, note="saving the fitted tile")
+    return OptimizeResult(saved.mesh, saved.group, saved.V, saved.phi, saved.theta,
+                          saved.texture, [], report, out_dir, config, saved.potential)
