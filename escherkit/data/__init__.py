@@ -1,5 +1,6 @@
 """Pictures shipped with escherkit: the target pictures in ``targets/`` (grey drawings made
-by ``make_targets.py``, and colour emoji under CC BY 4.0, see ``targets/LICENSE.md``).
+by ``make_targets.py``, shipped names) and colour pictures in ``pictures/`` (a Twemoji
+graphic under CC BY 4.0, see ``pictures/LICENSE.md``; ``PICTURES_DIR / "tropical_fish.png"``).
 
 The one resolver of shipped target names: :func:`target_names` and :func:`target_path`
 (the guidance, the outline loader and the configs all ask here).
@@ -11,8 +12,9 @@ import os
 from pathlib import Path
 
 TARGETS_DIR = Path(__file__).resolve().parent / "targets"
+PICTURES_DIR = Path(__file__).resolve().parent / "pictures"
 
-__all__ = ["TARGETS_DIR", "target_names", "target_path"]
+__all__ = ["PICTURES_DIR", "TARGETS_DIR", "target_names", "target_path"]
 
 
 def target_names() -> list[str]:

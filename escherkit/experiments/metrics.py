@@ -21,7 +21,14 @@ reports use for its claims:
   smallest and largest triangle angle in degrees;
 - **guidance fit** - the guidance loss (mean over renders on black, grey and white
   backgrounds), the IoU of the silhouette with the target for target guidances, and a
-  CLIP score when CLIP weights are on this machine.
+  CLIP score when CLIP weights are on this machine;
+- **a carried picture** (issue 20; computed by the fit wing for result.json, defined in
+  :mod:`escherkit.tile.quality` and re-exported here): :func:`colour_error` (the textured
+  tile against its picture at the aligned points, per channel in [0, 1]),
+  :func:`texture_stretch` (the ratio of the singular values of the map from the triangle
+  in texture pixels to the tile triangle: area-weighted mean, share of the area above 4)
+  and :func:`sliver_share` (triangles with an angle under 5 degrees);
+  :func:`run_picture_quality` measures a saved run against its picture.
 
 :func:`tile_metrics` computes all of them for an optimiser or a result.
 """
@@ -40,17 +47,20 @@ from shapely.geometry import Polygon
 
 from .._optional import MissingExtraError, require
 from ..fit.optimize import OptimizeConfig, TileOptimizer
+from ..fit.outline import picture_outline, procrustes_align
 from ..fit.outline import procrustes_distance as _pd
 from ..groups.lattice import lattice_params_from_matrix
+from ..guidance.image_target import Picture, load_picture
 from ..render import frame_tile, render_tiles
 from ..tile.checks import check_tile, signed_areas
+from ..tile.quality import colour_error, mesh_quality, sliver_share, texture_stretch
 
 __all__ = [
     "DEFAULT_CLIP", "ClipUnavailableError", "background_fraction", "clip_available",
     "clip_score", "distortion", "isoperimetric_quotient", "load_clip", "local_std",
     "outline_distance", "procrustes_distance", "target_background_fraction", "tile_metrics",
-    "tile_render",
-    "triangle_angles", "validity",
+    "tile_render", "colour_error", "mesh_quality", "run_picture_quality", "sliver_share",
+    "texture_stretch", "triangle_angles", "validity",
 ]
 
 #: CLIP checkpoint used for the CLIP score (looked up in the local Hugging Face cache only).
@@ -463,3 +473,22 @@ def procrustes_distance(tile_outline, target_outline, n: int = 120) -> float:
     See :mod:`escherkit.fit.outline`."""
 
     return _pd(tile_outline, target_outline, n)
+
+
+def run_picture_quality(run, picture=None) -> dict:
+    """Slivers, texture stretch and (for a picture) the colour error of a saved run
+    (:func:`escherkit.load_run`) against ``picture`` (a path, a shipped name or a
+    :class:`~escherkit.guidance.image_target.Picture`; default the run's own target)."""
+    out = mesh_quality(run.mesh, run.V, run.mesh.uv, run.texture.shape[1:])
+    if picture is None and run.config.guidance.get("kind") == "image":
+        picture = run.config.guidance["target"]
+    if picture is None:
+        return out
+    pic = picture if isinstance(picture, Picture) else load_picture(picture)
+    a = procrustes_align(run.V[run.mesh.boundary_loop], picture_outline(pic))
+    c, s = math.cos(a["rotation"]), math.sin(a["rotation"])
+    R = a["scale"] * np.array([[c, -s], [s, c]])
+    img = np.concatenate([pic.image(), pic.coverage[None]], axis=0)
+    out["colour_error"] = colour_error(run.mesh.faces, run.V, run.mesh.uv, run.texture, img,
+                                       lambda p: p @ R.T + a["translation"])
+    return out
