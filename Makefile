@@ -40,9 +40,10 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
-# the offline generation report, into reports/demo/ (ignored by git)
+# the offline generation report (the demo profile: notebook 04), into reports/demo/
+# (ignored by git); it ends by naming the HTML to open
 demo: $(STAMP)
-	$(PY) -m escherkit.reports demo --only 04
+	$(PY) -m escherkit.reports demo
 
 # every notebook at published sizes, into reports/ (updates its index and figures)
 reports: $(STAMP)

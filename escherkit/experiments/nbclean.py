@@ -1,16 +1,19 @@
 """Keep source notebooks clean: ``python -m escherkit.nbclean [--check] NOTEBOOK...``.
 
 JupyterLab autosaves outputs and execution counts into a notebook being run, and rewrites
-its metadata (the full ``language_info``, widget state, editor settings).  A source
-notebook in this repository carries none of that: ``make clean-notebooks`` strips it
-(atomically, in place) and ``--check`` only reports it (exit status 1 when a notebook is
-not clean).  What is kept: the cells' sources, cell ids, the ``tags`` of cell metadata, and
-``kernelspec`` plus the language's name in the notebook metadata.
+its metadata (the full ``language_info``, widget state, editor settings, the kernel's
+display name, e.g. "Python 3 (ipykernel)").  A source notebook in this repository carries
+none of that: ``make clean-notebooks`` restores the committed form (atomically, in place),
+so that ``git status`` is clean again after a JupyterLab session, and ``--check`` only
+reports it (exit status 1 when a notebook is not clean).  What is kept: the cells'
+sources, cell ids and the ``tags`` of cell metadata; the notebook metadata is always
+:data:`NOTEBOOK_METADATA` (the ``python3`` kernel, whatever kernel JupyterLab ran).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 
@@ -18,7 +21,11 @@ from .._optional import require
 from ..io.atomic import atomic_write_text
 
 CELL_METADATA = ("tags",)
-NOTEBOOK_METADATA = ("kernelspec", "language_info")
+#: the notebook metadata of every source notebook, exactly (the reports run ``python3``)
+NOTEBOOK_METADATA = {
+    "kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
+    "language_info": {"name": "python"},
+}
 
 
 def problems(nb) -> list[str]:
@@ -38,9 +45,10 @@ def problems(nb) -> list[str]:
     extra = sorted(set(nb.metadata) - set(NOTEBOOK_METADATA))
     if extra:
         found.append(f"notebook metadata {extra}")
-    lang = sorted(set(nb.metadata.get("language_info", {})) - {"name"})
-    if lang:
-        found.append(f"language_info details {lang}")
+    for key, want in NOTEBOOK_METADATA.items():
+        got = nb.metadata.get(key)
+        if got != want:
+            found.append(f"{key}: expected {want}, got {got}")
     return found
 
 
@@ -57,9 +65,8 @@ def clean(nb):
             del cell["attachments"]
     for key in set(nb.metadata) - set(NOTEBOOK_METADATA):
         del nb.metadata[key]
-    if "language_info" in nb.metadata:
-        name = nb.metadata.language_info.get("name", "python")
-        nb.metadata.language_info = {"name": name}
+    for key, want in NOTEBOOK_METADATA.items():
+        nb.metadata[key] = copy.deepcopy(want)
     return nb
 
 

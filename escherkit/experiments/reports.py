@@ -11,12 +11,21 @@ then a rename), with an HTML export beside each and an index ``README.md``:
 - ``--out DIR`` moves everything: the executed notebooks, their HTML, the index and the
   run folders the notebooks write (a notebook's ``out_dir`` parameter is set to
   ``DIR/<notebook stem>``);
-- outside a source checkout (``pip install escherkit[notebooks]``) the notebooks and
-  profiles shipped in the package are used and ``reports/`` is made in the current folder.
+- outside a source checkout (an installed package with its ``notebooks`` extra) the
+  notebooks and profiles shipped in the package are used and ``reports/`` is made in the
+  current folder.
+
+A profile runs the notebooks it lists (``demo``: only 04; ``--only`` picks any notebook by
+its number).  A notebook that needs an extra which is not installed (:data:`NEEDS`, or a
+``MissingExtraError`` raised while it runs) is skipped with a line saying which extra to
+install; a notebook that fails is reported in one line and the others still run; the
+index is written in every case.
 
 Widgets (progress bars, the explorer of notebook 01, the live view) keep their final state
 offline: the executed notebook gets a text (and PNG) fallback of each widget's last state,
-and the HTML is exported from a static copy that needs no widget JavaScript.
+and the HTML is exported from a static copy that needs no widget JavaScript.  The HTML
+loads nothing from the internet: no require.js, no MathJax; the maths of the markdown
+cells is converted to MathML at export (:func:`export_html`), which browsers draw natively.
 """
 
 from __future__ import annotations
@@ -26,19 +35,23 @@ import base64
 import copy
 import html as html_lib
 import importlib.resources
+import importlib.util
 import json
 import os
 import re
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from .._optional import headless_vtk, require
+from .._optional import EXTRAS, MissingExtraError, headless_vtk, install_command, require
 from ..io.atomic import atomic_path, atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[2]
 WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
 WIDGET_STATE = "application/vnd.jupyter.widget-state+json"
 PUBLISHED = "full"  # the profile whose index and figures are kept in git
+#: the extras a notebook needs beyond ``notebooks`` (checked before it is run)
+NEEDS = {"05_sds_generation": ("sds",), "09_fabrication": ("print",)}
 
 
 def in_checkout() -> bool:
@@ -152,31 +165,182 @@ def run_notebook(source: Path, parameters: dict, out_dir: Path, html: bool = Tru
         add_widget_fallbacks(nb)
         nbformat.write(nb, str(tmp))
     if html:
-        nbconvert = require("nbconvert", extra="notebooks", purpose="the HTML reports")
-        body, _ = nbconvert.HTMLExporter().from_notebook_node(static_notebook(nb))
-        atomic_write_text(target.with_suffix(".html"), body)
+        atomic_write_text(target.with_suffix(".html"), export_html(nb))
     return target
 
 
+def missing_extras(stem: str) -> list[str]:
+    """The extras of :data:`NEEDS` that notebook ``stem`` needs and that are not
+    installed (one of their packages cannot be found)."""
+    missing = []
+    for extra in NEEDS.get(stem, ()):
+        for module in EXTRAS[extra][:2]:
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except (ImportError, ValueError):
+                found = False
+            if not found:
+                missing.append(extra)
+                break
+    return missing
+
+
+def _require_runner(html: bool) -> None:
+    """Fail at once (before any progress bar) when the ``notebooks`` extra is missing."""
+    for module in ("papermill", "nbformat") + (("nbconvert", "latex2mathml") if html else ()):
+        require(module, extra="notebooks", purpose="the reports runner")
+
+
+@dataclass
+class ProfileRun:
+    """What :func:`run_profile` did: the executed notebooks, the skipped ones (stem ->
+    why) and the failed ones (stem -> one line), and the index written."""
+
+    done: list[Path] = field(default_factory=list)
+    skipped: dict[str, str] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
+    index: Path | None = None
+
+
+def select_notebooks(params: dict, only: list[str] | None) -> list[Path]:
+    """The notebooks a run executes: those of the profile (its keys), in order, or with
+    ``only`` every notebook whose stem starts with one of its entries."""
+    every = notebook_paths()
+    if only:
+        paths = [p for p in every if any(p.stem.startswith(o) for o in only)]
+        if not paths:
+            raise ValueError(f"--only {only}: expected prefixes of the notebooks "
+                             f"{[p.stem for p in every]}")
+        return paths
+    unknown = sorted(set(params) - {p.stem for p in every})
+    if unknown:
+        raise ValueError(f"profile: expected notebook names {[p.stem for p in every]}, "
+                         f"got {unknown}")
+    return [p for p in every if p.stem in params]
+
+
+def _kernel_path(path: Path, cwd: Path) -> str:
+    """``path`` as the notebook should see it: relative to the kernel's folder when it is
+    inside it (no absolute path of this machine in the report), else absolute."""
+    path, cwd = Path(path).resolve(), Path(cwd).resolve()
+    return path.relative_to(cwd).as_posix() if path.is_relative_to(cwd) else str(path)
+
+
 def run_profile(profile: str, only: list[str] | None = None, out_dir: Path | None = None,
-                html: bool = True, progress: bool = True) -> list[Path]:
-    """Execute every notebook (or those whose stem starts with an entry of ``only``)."""
+                html: bool = True, progress: bool = True) -> ProfileRun:
+    """Execute the profile's notebooks (or those whose stem starts with an entry of
+    ``only``) into ``out_dir``, then write its index (also after a failure).
+
+    A notebook whose extra is missing is skipped (its reason in ``skipped``), a notebook
+    that raises is recorded in ``failed`` and the rest still run.
+    """
+    params = load_profile(profile)
+    _require_runner(html)
+    from papermill.exceptions import PapermillExecutionError
     from tqdm.auto import tqdm
 
-    params = load_profile(profile)
+    paths = select_notebooks(params, only)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(profile)
-    paths = [p for p in notebook_paths() if not only or any(p.stem.startswith(o) for o in only)]
-    if not paths:
-        known = [p.stem for p in notebook_paths()]
-        raise ValueError(f"--only {only}: expected prefixes of the notebooks {known}")
-    done = []
-    for path in tqdm(paths, desc=f"reports ({profile})", disable=not progress):
-        given = dict(params.get(path.stem, {}))
-        if "out_dir" in parameter_names(path):
-            given.setdefault("out_dir", str((out_dir / path.stem).resolve()))
-        done.append(run_notebook(path, given, out_dir, html=html, progress=progress))
-    write_index(out_dir)
-    return done
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cwd = ROOT if in_checkout() else out_dir
+    run = ProfileRun()
+    try:
+        for path in tqdm(paths, desc=f"reports ({profile})", disable=not progress):
+            missing = missing_extras(path.stem)
+            if missing:
+                run.skipped[path.stem] = (f"needs the extra {missing[0]!r}, which is not "
+                                          f"installed: {install_command(missing[0])}")
+                tqdm.write(f"skipped {path.stem}: {run.skipped[path.stem]}", file=sys.stderr)
+                continue
+            given = dict(params.get(path.stem, {}))
+            if "out_dir" in parameter_names(path):
+                given.setdefault("out_dir", _kernel_path(out_dir / path.stem, cwd))
+            try:
+                run.done.append(run_notebook(path, given, out_dir, html=html,
+                                             progress=progress, cwd=cwd))
+            except PapermillExecutionError as exc:
+                line = f"cell {exc.exec_count}: {exc.ename}: {exc.evalue}"
+                if exc.ename == MissingExtraError.__name__:
+                    run.skipped[path.stem] = exc.evalue
+                    tqdm.write(f"skipped {path.stem}: {exc.evalue}", file=sys.stderr)
+                else:
+                    run.failed[path.stem] = line
+                    tqdm.write(f"failed {path.stem}: {line}", file=sys.stderr)
+            except Exception as exc:  # noqa: BLE001 - a dead kernel, a bad notebook: go on
+                run.failed[path.stem] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                tqdm.write(f"failed {path.stem}: {run.failed[path.stem]}", file=sys.stderr)
+    finally:
+        run.index = write_index(out_dir, skipped=run.skipped, failed=run.failed)
+    return run
+
+
+# ------------------------------------------------------------------ HTML, offline
+
+OFFLINE_TEMPLATE = """{%- extends 'index.html.j2' -%}
+{%- block html_head_js_requirejs -%}{%- endblock html_head_js_requirejs -%}
+{%- block html_head_js_mathjax -%}{%- endblock html_head_js_mathjax -%}
+{%- block html_head_js_mermaidjs -%}{%- endblock html_head_js_mermaidjs -%}
+"""
+_EXPORTER = None
+
+
+def _mathml(tex: str, display: str) -> str:
+    """``tex`` as a MathML element (latex2mathml); what it cannot convert stays as
+    escaped TeX in a ``<code>``, never a script."""
+    latex2mathml = require("latex2mathml.converter", extra="notebooks",
+                           purpose="the maths of the HTML reports")
+    try:
+        return latex2mathml.convert(tex.strip(), display=display)
+    except Exception:  # noqa: BLE001 - any TeX it does not know: show the source
+        return f'<code class="tex">{html_lib.escape(tex)}</code>'
+
+
+def _offline_exporter():
+    """An ``HTMLExporter`` (the lab template) that loads no script from the internet and
+    writes the markdown cells' ``$...$``, ``$$...$$`` and ``\\begin{...}`` as MathML."""
+    global _EXPORTER
+    if _EXPORTER is not None:
+        return _EXPORTER
+    nbconvert = require("nbconvert", extra="notebooks", purpose="the HTML reports")
+    from jinja2 import DictLoader
+    from jinja2 import pass_context as _pass_context
+    from nbconvert.filters.markdown_mistune import IPythonRenderer, MarkdownWithMath
+
+    class MathMLRenderer(IPythonRenderer):
+        def block_math(self, body: str) -> str:
+            return _mathml(body, "block")
+
+        def inline_math(self, body: str) -> str:
+            return _mathml(body, "inline")
+
+        def latex_environment(self, name: str, body: str) -> str:
+            return _mathml(f"\\begin{{{name}}}{body}\\end{{{name}}}", "block")
+
+    class OfflineHTMLExporter(nbconvert.HTMLExporter):
+        @_pass_context
+        def markdown2html(self, context, source):
+            cell = context.get("cell", {})
+            renderer = MathMLRenderer(
+                escape=False, attachments=cell.get("attachments", {}),
+                embed_images=self.embed_images,
+                path=context.get("resources", {}).get("metadata", {}).get("path", ""),
+                anchor_link_text=self.anchor_link_text,
+                exclude_anchor_links=self.exclude_anchor_links,
+                **getattr(self, "lexer_options", {}))
+            return MarkdownWithMath(renderer=renderer).render(source)
+
+    _EXPORTER = OfflineHTMLExporter(
+        extra_loaders=[DictLoader({"escherkit_offline.html.j2": OFFLINE_TEMPLATE})],
+        template_file="escherkit_offline.html.j2")
+    return _EXPORTER
+
+
+def export_html(nb) -> str:
+    """The HTML report of an executed notebook: widgets as their final state
+    (:func:`static_notebook`), maths as MathML, and no ``<script src=...>`` at all, so it
+    reads the same offline."""
+    body, _ = _offline_exporter().from_notebook_node(static_notebook(nb))
+    return body
 
 
 # ------------------------------------------------------------------ widgets, offline
@@ -427,7 +591,8 @@ def _section(nb_path: Path, out_dir: Path) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def write_index(out_dir: Path | None = None) -> Path:
+def write_index(out_dir: Path | None = None, skipped: dict | None = None,
+                failed: dict | None = None) -> Path:
     """Write ``out_dir/README.md``: a section per executed notebook.
 
     Each section links the ``.ipynb`` (and ``.html`` when present), quotes the notebook's
@@ -435,7 +600,8 @@ def write_index(out_dir: Path | None = None) -> Path:
     at most 800 px wide) and its headline numbers: the JSON of the last line
     ``HEADLINE: {...}`` it printed.  Sections of notebooks not executed in ``out_dir``
     (e.g. after ``--only 05``) are kept from the previous index, so running one notebook
-    never drops the others.
+    never drops the others.  ``skipped`` and ``failed`` (notebook stem -> reason) are
+    listed under the introduction.
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(PUBLISHED)
     target = out_dir / "README.md"
@@ -448,6 +614,10 @@ def write_index(out_dir: Path | None = None) -> Path:
              "executed notebooks and their HTML are build artifacts (not kept in git): "
              "`make reports` writes them next to this file (`make demo` writes to "
              "`reports/demo/`); the figures and numbers below are kept.", ""]
+    for word, what in (("Skipped", skipped), ("Failed", failed)):
+        lines += [f"{word} in the last run: {stem}: {why}" for stem, why in
+                  sorted((what or {}).items())]
+        lines += [""] if what else []
     text = "\n".join(lines) + "\n" + "\n".join(sections[k] for k in sorted(sections))
     atomic_write_text(target, text)
     return target
@@ -465,15 +635,23 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     try:
-        done = run_profile(args.profile, args.only, None if args.out is None else Path(args.out),
-                           html=not args.no_html, progress=not args.quiet)
+        run = run_profile(args.profile, args.only, None if args.out is None else Path(args.out),
+                          html=not args.no_html, progress=not args.quiet)
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    for p in done:
-        print(f"wrote {_shown(p)}")
-    print(f"index: {_shown(p.parent / 'README.md')}")
-    return 0
+    for p in run.done:
+        print(f"wrote {_shown(p)}" + ("" if args.no_html else
+                                      f" and {_shown(p.with_suffix('.html'))}"))
+    for stem, why in run.skipped.items():
+        print(f"skipped {stem}: {why}")
+    for stem, why in run.failed.items():
+        print(f"failed {stem}: {why}")
+    print(f"index: {_shown(run.index)}")
+    if run.done and not args.no_html:
+        print(f"open {_shown(run.done[0].with_suffix('.html'))} in a browser (it needs no "
+              "internet)")
+    return 1 if run.failed else 0
 
 
 def _shown(p: Path) -> str:

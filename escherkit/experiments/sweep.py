@@ -35,7 +35,7 @@ import traceback
 import warnings
 from pathlib import Path
 
-from .._optional import require
+from .._optional import install_command, require
 from ..fit.optimize import CHECKPOINT, OptimizeConfig, optimize
 from ..fit.runs import load_run
 from ..io.atomic import atomic_open, atomic_write_text
@@ -398,9 +398,9 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
         except ImportError:
             if address is not None or backend == "ray":
                 raise ImportError("sweep: Ray is not installed (needed for address= and "
-                                  "backend='ray'); install it with `pip install "
-                                  "escherkit[cluster]`") from None
-            warnings.warn("Ray is not installed (pip install escherkit[cluster]): running "
+                                  "backend='ray'); install it with "
+                                  f"`{install_command('cluster')}`") from None
+            warnings.warn(f"Ray is not installed ({install_command('cluster')}): running "
                           f"the sweep's {len(todo)} runs one after another in this process",
                           stacklevel=2)
             backend = "local"
