@@ -18,8 +18,7 @@ from PIL import Image
 import escherkit as ek
 import escherkit.guidance
 import escherkit.pictures.export
-from escherkit import nbclean, reports
-from escherkit import _optional
+from escherkit import _optional, nbclean, reports
 from escherkit._optional import MissingExtraError, install_command, require
 from escherkit.io.atomic import _umask
 
