@@ -114,14 +114,31 @@ def build_parser() -> argparse.ArgumentParser:
             action.help = ("vertices per side of the tile mesh (default: fit about 64 "
                            "boundary vertices, render 24)")
 
-    r = sub.add_parser("render-tiling", help="draw the tiling of a finished run again")
+    r = sub.add_parser(
+        "render-tiling", help="draw the tiling of a finished run again",
+        description="Draw the tiling of a run as a PNG that copies of the tile cover edge "
+                    "to edge (clipped at the frame). A larger --size shows more detail "
+                    "(the same copies, rendered at the larger scale; --cells sets how many "
+                    "lattice cells span the shorter side) or, with --cell-size, more copies "
+                    "at the same scale. Detail is bounded by the run's texture and mesh: "
+                    "past one texture pixel per picture pixel the texture is magnified.")
     r.add_argument("run_dir", help="a run folder written by generate or escherize")
-    r.add_argument("--size", type=int, default=2048, help="pixels (default: %(default)s)")
+    r.add_argument("--size", type=_picture_size, default=(2048, 2048), metavar="N|WxH",
+                   help="picture size in pixels: N (square) or WxH, e.g. 3000x2000 "
+                        "(default: 2048)")
+    scale = r.add_mutually_exclusive_group()
+    scale.add_argument("--cells", type=float, default=None,
+                       help="lattice cells across the shorter side (default 3): a larger "
+                            "--size gives more detail")
+    scale.add_argument("--cell-size", type=float, default=None, metavar="PX",
+                       help="pixels per lattice cell: a larger --size gives more copies "
+                            "(the run's texture size shows it at full resolution)")
     r.add_argument("--colouring", default="proper",
                    choices=["proper", "orientation", "random", "none"],
                    help="proper: neighbours differ, as few colours as the tiling allows "
                         "(default: %(default)s)")
-    r.add_argument("--out", help="PNG path (default: RUN_DIR/tiling_<size>.png)")
+    r.add_argument("--out", help="PNG path (default: RUN_DIR/tiling_<W>x<H>.png, or "
+                                 "tiling_<N>.png for a square)")
 
     sub.add_parser("groups", help="list the wallpaper groups")
 
@@ -300,22 +317,39 @@ def _escherize(args) -> int:
     return 0
 
 
+def _picture_size(text: str) -> tuple[int, int]:
+    """``N`` or ``WxH`` -> (H, W) pixels."""
+    parts = text.lower().split("x")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected N or WxH positive pixels, got {text!r}")
+    W, H = (values[0], values[0]) if len(values) == 1 else values
+    return H, W
+
+
 def _render_tiling(args) -> int:
 
-    if args.size < 1:
-        raise ValueError(f"--size: expected a positive number of pixels, got {args.size}")
+    H, W = args.size if isinstance(args.size, tuple) else (args.size, args.size)
     if args.colouring not in COLOURINGS:
         raise ValueError(f"--colouring: expected one of {COLOURINGS}, got {args.colouring!r}")
+    for name, value in (("--cells", args.cells), ("--cell-size", args.cell_size)):
+        if value is not None and not value > 0:
+            raise ValueError(f"{name}: expected a positive number, got {value}")
     run = load_run(args.run_dir)
-    out = Path(args.out) if args.out else run.run_dir / f"tiling_{args.size}.png"
+    name = f"tiling_{W}.png" if W == H else f"tiling_{W}x{H}.png"
+    out = Path(args.out) if args.out else run.run_dir / name
     if not out.parent.is_dir():
         raise ValueError(f"--out: expected a file in an existing folder, got {str(out)!r}")
     import torch
 
     img = tiling_image(run.mesh, run.V, torch.from_numpy(run.texture), run.group, phi=run.phi,
-                       size=args.size, colouring=args.colouring)
+                       size=(H, W), colouring=args.colouring, cells=args.cells,
+                       cell_size=args.cell_size)
     save_png(out, img)
-    print(f"wrote {out}")
+    print(f"wrote {out} ({W} x {H} px)")
     return 0
 
 

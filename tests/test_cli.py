@@ -21,7 +21,8 @@ def test_help_explains_every_option():
     for cmd in ["generate", "escherize", "render-tiling"]:
         text = build_parser()._subparsers._group_actions[0].choices[cmd].format_help()
         for opt in (["--device", "--seed", "--steps", "--resolution", "--mesh-resolution"]
-                    if cmd != "render-tiling" else ["--size"]):
+                    if cmd != "render-tiling" else ["--size", "--cells", "--cell-size",
+                                                     "more detail", "more copies"]):
             assert opt in text
 
 
@@ -44,6 +45,22 @@ def test_escherize_then_render_tiling(tmp_path, capsys):
     again = tiling_image(run.mesh, run.V, torch.from_numpy(run.texture), run.group,
                          phi=run.phi, size=128, dtype="uint8")
     np.testing.assert_array_equal(drawn, again)
+    # a landscape frame at a fixed cell size (more copies), or cells across (more detail)
+    assert main(["render-tiling", str(out), "--size", "96x64", "--cell-size", "20"]) == 0
+    wide = np.asarray(Image.open(out / "tiling_96x64.png"))
+    assert wide.shape == (64, 96, 3)
+    np.testing.assert_array_equal(wide, tiling_image(
+        run.mesh, run.V, torch.from_numpy(run.texture), run.group, phi=run.phi,
+        size=(64, 96), cell_size=20.0, dtype="uint8"))
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["render-tiling", str(out), "--size", "96x0"])
+    assert "--size: expected N or WxH positive pixels, got '96x0'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["render-tiling", str(out), "--cells", "2", "--cell-size", "20"])
+    assert "not allowed with argument" in capsys.readouterr().err
+    assert main(["render-tiling", str(out), "--cells", "0"]) == 2
+    assert "--cells: expected a positive number, got 0.0" in capsys.readouterr().err
 
 
 def test_fixed_lattice_switch(tmp_path):

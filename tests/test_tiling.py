@@ -160,3 +160,101 @@ def test_plot_helpers_draw_every_copy():
     gm = ek.get_group("*632")
     T.plot_tile(a, ek.make_mesh(gm, 5), gm, show_mesh=False)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------ pictures at a size
+@pytest.mark.parametrize("name,phi", [("632", 0.4), ("2222/hexagon", 1.1), ("*x", 0.0)])
+@pytest.mark.parametrize("size", [(48, 120), (120, 48)], ids=["landscape", "portrait"])
+def test_tiling_picture_covers_its_frame_edge_to_edge(name, phi, size):
+    g, m, V = random_tile(name)
+    ext = T.frame_extent(g, V, phi, size)
+    assert (ext[1] - ext[0]) / (ext[3] - ext[2]) == pytest.approx(size[1] / size[0])
+    img = T.tiling_image(m, V, WHITE, g, phi=phi, size=size, colouring="none", outline=False,
+                         background="black")
+    assert img.shape == (*size, 3) and img.min() > 0.999  # no paper shows anywhere
+
+
+def _half(a):
+    return a.reshape(a.shape[0] // 2, 2, a.shape[1] // 2, 2, 3).mean(axis=(1, 3))
+
+
+def test_a_larger_picture_shows_more_detail_or_more_copies():
+    g, m, V = random_tile("442", res=10)
+    # 8 x 8 random squares of 8 texels: too fine for 64 px, resolved at 128 px
+    tex = torch.rand(1, 8, 8, generator=torch.Generator().manual_seed(3))
+    tex = tex.repeat_interleave(8, 1).repeat_interleave(8, 2)
+    kw = dict(colouring="none", outline=False, phi=0.3)
+    # cells fixed: the same copies, and the larger picture is rendered at its own scale,
+    # not upscaled: it is much closer to the truth (rendered finer still, then reduced)
+    small = T.tiling_image(m, V, tex, g, size=64, cells=2, **kw)
+    large = T.tiling_image(m, V, tex, g, size=128, cells=2, **kw)
+    truth = _half(T.tiling_image(m, V, tex, g, size=256, cells=2, **kw))
+    upscaled = small.repeat(2, axis=0).repeat(2, axis=1)
+    assert np.abs(large - truth).mean() < 0.5 * np.abs(upscaled - truth).mean()
+    # cell size fixed: the same scale; the larger picture holds the smaller one in its
+    # middle and more copies around it
+    small = T.tiling_image(m, V, tex, g, size=64, cell_size=24.0, **kw)
+    large = T.tiling_image(m, V, tex, g, size=128, cell_size=24.0, **kw)
+    assert np.abs(large[32:96, 32:96] - small).mean() < 0.01
+    a = T.frame_extent(g, V, 0.3, 64, cell_size=24.0)
+    b = T.frame_extent(g, V, 0.3, 128, cell_size=24.0)
+    assert (b[1] - b[0]) * (b[3] - b[2]) == pytest.approx(4 * (a[1] - a[0]) * (a[3] - a[2]))
+    with pytest.raises(ValueError, match="cells, cell_size: expected one of them"):
+        T.frame_extent(g, V, 0.0, 64, cells=2, cell_size=10)
+    with pytest.raises(ValueError, match="cell_size: expected a positive number, got -1"):
+        T.tiling_image(m, V, tex, g, size=32, cell_size=-1)
+
+
+def _svg_copies(path):
+    import re
+    import xml.etree.ElementTree as ET
+
+    from shapely.geometry import Polygon
+
+    ns = "{http://www.w3.org/2000/svg}"
+    root = ET.parse(path).getroot()
+    polys = [Polygon([tuple(map(float, q.split(","))) for q in p.get("d")[2:-2].split()])
+             for p in root.iter(f"{ns}path")]
+    w, h = (float(v) for v in root.get("viewBox").split()[2:])
+    clipped = root.find(f".//{ns}g[@clip-path='url(#frame)']")
+    rect = root.find(f".//{ns}clipPath[@id='frame']/{ns}rect")
+    return root, polys, (w, h), clipped, rect, re
+
+
+@pytest.mark.parametrize("name,phi", [("632", 0.4), ("22x/hexagon", 2.0)])
+@pytest.mark.parametrize("page", [(300.0, 200.0), (150.0, 240.0)], ids=["landscape",
+                                                                         "portrait"])
+def test_tiling_svg_fills_its_frame_edge_to_edge(tmp_path, name, phi, page):
+    import shapely
+    from shapely.geometry import box
+
+    from escherkit.pictures import export as ex
+
+    g, m, V = random_tile(name)
+    pic = T.render_tile_image(m, V, torch.rand(1, 8, 8), pixels_per_unit=20.0)
+    path = ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, tile_png=pic, phi=phi,
+                              width_mm=page[0], height_mm=page[1])
+    root, polys, (w, h), clipped, rect, _ = _svg_copies(path)
+    assert (w, h) == page and root.get("height") == f"{page[1]:g}mm"
+    frame = box(0, 0, w, h)
+    union = shapely.union_all(polys)
+    assert frame.difference(union).area < 1e-6 * frame.area  # covered, edge to edge
+    assert all(box(*p.bounds).intersects(frame) for p in polys)  # none wholly outside
+    assert clipped is not None and len(clipped.findall(".//{http://www.w3.org/2000/svg}path")) \
+        == len(polys)  # everything is clipped at the frame
+    assert [float(rect.get(k)) for k in ("x", "y", "width", "height")] == [0, 0, w, h]
+
+
+def test_tiling_svg_larger_page_more_detail_or_more_copies(tmp_path):
+    from escherkit.pictures import export as ex
+
+    g, m, V = random_tile("442")
+    counts = {}
+    for key, kw in {"cells": {"cells": 3}, "cell_mm": {"cell_mm": 40.0}}.items():
+        for width in (100.0, 300.0):
+            ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, width_mm=width, **kw)
+            counts[key, width] = len(_svg_copies(tmp_path / "t.svg")[1])
+    assert counts["cells", 300.0] == counts["cells", 100.0]  # the same copies, larger
+    assert counts["cell_mm", 300.0] > 4 * counts["cell_mm", 100.0]  # nine times the area
+    with pytest.raises(ValueError, match="rings: a patch of whole copies has no frame"):
+        ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, rings=1, cells=2)

@@ -244,13 +244,18 @@ def run_profile(profile: str, only: list[str] | None = None, out_dir: Path | Non
     out_dir.mkdir(parents=True, exist_ok=True)
     cwd = ROOT if in_checkout() else out_dir
     run = ProfileRun()
+
+    def say(line: str) -> None:  # as it happens, above the progress bar (main recaps)
+        if progress:
+            tqdm.write(line, file=sys.stderr)
+
     try:
         for path in tqdm(paths, desc=f"reports ({profile})", disable=not progress):
             missing = missing_extras(path.stem)
             if missing:
                 run.skipped[path.stem] = (f"needs the extra {missing[0]!r}, which is not "
                                           f"installed: {install_command(missing[0])}")
-                tqdm.write(f"skipped {path.stem}: {run.skipped[path.stem]}", file=sys.stderr)
+                say(f"skipped {path.stem}: {run.skipped[path.stem]}")
                 continue
             given = dict(params.get(path.stem, {}))
             if "out_dir" in parameter_names(path):
@@ -262,13 +267,13 @@ def run_profile(profile: str, only: list[str] | None = None, out_dir: Path | Non
                 line = f"cell {exc.exec_count}: {exc.ename}: {exc.evalue}"
                 if exc.ename == MissingExtraError.__name__:
                     run.skipped[path.stem] = exc.evalue
-                    tqdm.write(f"skipped {path.stem}: {exc.evalue}", file=sys.stderr)
+                    say(f"skipped {path.stem}: {exc.evalue}")
                 else:
                     run.failed[path.stem] = line
-                    tqdm.write(f"failed {path.stem}: {line}", file=sys.stderr)
+                    say(f"failed {path.stem}: {line}")
             except Exception as exc:  # noqa: BLE001 - a dead kernel, a bad notebook: go on
                 run.failed[path.stem] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-                tqdm.write(f"failed {path.stem}: {run.failed[path.stem]}", file=sys.stderr)
+                say(f"failed {path.stem}: {run.failed[path.stem]}")
     finally:
         run.index = write_index(out_dir, skipped=run.skipped, failed=run.failed)
     return run

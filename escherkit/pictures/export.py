@@ -27,10 +27,14 @@ from ..tile.checks import signed_areas, tile_copies
 from ..tile.mesh import TileMesh
 from .tiling import (
     INK,
+    MAX_COPIES,
     TileImage,
     colour_copies,
+    copies_meeting,
     copy_colours,
+    frame_extent,
     orientation_classes,
+    rings_to_cover,
     shown_maps,
     texture_tensor,
     vertices_array,
@@ -121,10 +125,24 @@ def _tile_picture(tile_png, V: np.ndarray, tile_extent):
 
 
 def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=None,
-                    phi: float = 0.0, rings: int = 2, colouring: str = "proper",
+                    phi: float = 0.0, rings: int | None = None, colouring: str = "proper",
                     palette=None, seed: int = 0, width_mm: float = 200.0,
-                    stroke_mm: float = 0.3, tile_extent=None, margin_mm: float = 2.0) -> Path:
+                    stroke_mm: float = 0.3, tile_extent=None, margin_mm: float | None = None,
+                    height_mm: float | None = None, cells: float | None = None,
+                    cell_mm: float | None = None, extent=None) -> Path:
     """Write the tiling as vector outlines, one ``<path>`` per copy (for cutters, prints).
+
+    Two layouts:
+
+    - a **frame** (``rings=None``, the default): a ``width_mm`` x ``height_mm`` page
+      covered edge to edge by copies, clipped at its border, the tiling turned by ``phi``
+      inside a frame that keeps the page's orientation (as :func:`tiling_image`).  Its
+      scale is ``cells`` lattice cells across the shorter side (default 3: a larger page
+      shows the same copies larger) or ``cell_mm`` millimetres per cell (a larger page
+      shows more copies); or the window ``extent`` of the shown frame;
+    - a **patch** (``rings=N``): every copy of ``N`` rings of lattice cells
+      (:func:`escherkit.tile_copies`), whole (e.g. pieces to cut), on a page fitted to
+      them.
 
     With ``tile_png`` the tile's picture is embedded once (base64 PNG, alpha kept) and
     shown in every copy through the copy's affine map (``transform="matrix(a b c d e f)"``
@@ -144,16 +162,21 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
         (a :class:`~escherkit.pictures.tiling.TileImage` knows its own extent).
     phi : float
         Global rotation in radians.
-    rings : int
-        Rings of lattice cells of copies (:func:`escherkit.tile_copies`).
+    rings : int, optional
+        A patch of that many rings of lattice cells instead of a frame.
     colouring : {"proper", "orientation", "random", "none"}
         Fill tints (:func:`escherkit.pictures.tiling.copy_colours`; "proper": neighbouring copies
         differ, :func:`escherkit.pictures.tiling.colour_copies`); "none": no fill.  Each
         ``<path>`` carries the classes ``orientation-<class>`` and ``colour-<index>``.
     palette : sequence of colours, optional
         By default the Escher palette of the colouring (see ``copy_colours``).
-    width_mm, stroke_mm, margin_mm : float
-        Page width, outline width and empty border, in millimetres.
+    width_mm, height_mm, stroke_mm : float
+        Page width and height (a frame's height defaults to its width; a patch's follows
+        from its copies) and outline width, in millimetres.
+    margin_mm : float, optional
+        Empty border: none around a frame, 2 mm around a patch by default.
+    cells, cell_mm, extent
+        A frame's scale (at most one; see above).
 
     Returns
     -------
@@ -161,10 +184,37 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
     """
     group = get_group(group)
     V = vertices_array(mesh, V, group)
-    if not (width_mm > 0 and stroke_mm >= 0 and margin_mm >= 0):
-        raise ValueError(f"width_mm > 0, stroke_mm >= 0, margin_mm >= 0 expected, got "
-                         f"{width_mm}, {stroke_mm}, {margin_mm}")
+    margin_mm = (0.0 if rings is None else 2.0) if margin_mm is None else margin_mm
+    if not (width_mm > 0 and stroke_mm >= 0 and margin_mm >= 0
+            and (height_mm is None or height_mm > 0)):
+        raise ValueError(f"width_mm > 0, height_mm > 0, stroke_mm >= 0, margin_mm >= 0 "
+                         f"expected, got {width_mm}, {height_mm}, {stroke_mm}, {margin_mm}")
+    if rings is not None and (cells, cell_mm, extent) != (None, None, None):
+        raise ValueError("rings: a patch of whole copies has no frame; expected rings=None "
+                         f"with cells, cell_mm or extent, got rings={rings!r}")
+    framed = rings is None
+    if framed:
+        inner_w = width_mm - 2 * margin_mm
+        inner_h = (width_mm if height_mm is None else height_mm) - 2 * margin_mm
+        if not (inner_w > 0 and inner_h > 0):
+            raise ValueError(f"margin_mm: expected less than half the page, got {margin_mm}")
+        if extent is None:
+            extent = frame_extent(group, V, phi, (inner_h, inner_w), cells=cells,
+                                  cell_size=cell_mm)
+        xmin, xmax, ymin, ymax = (float(e) for e in extent)
+        if not (xmax > xmin and ymax > ymin and math.isfinite(xmax - xmin + ymax - ymin)):
+            raise ValueError(f"extent: expected xmin < xmax and ymin < ymax, all finite, "
+                             f"got {extent}")
+        rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
+        copies = group.copies_per_cell * (2 * rings + 1) ** 2
+        if copies > MAX_COPIES:
+            raise ValueError(f"the frame needs {rings} rings of lattice cells, {copies} "
+                             f"copies of the tile (at most {MAX_COPIES}): choose fewer cells, "
+                             "a larger cell_mm or a smaller page")
     canonical = tile_copies(group, V, rings)
+    if framed:
+        canonical = canonical[copies_meeting(group, V, canonical, phi,
+                                             (xmin, xmax, ymin, ymax))]
     maps = shown_maps(canonical, phi)
     tints = copy_colours(canonical, colouring, palette, seed, group=group)
     labels = orientation_classes(maps)
@@ -172,31 +222,48 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
                             "orientation" if colouring == "orientation" else "none")
     P = V[mesh.boundary_loop]
     polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
-    lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
-    k = (width_mm - 2 * margin_mm) / float(hi[0] - lo[0])
-    height_mm = k * float(hi[1] - lo[1]) + 2 * margin_mm
+    if framed:
+        k = inner_w / (xmax - xmin)  # the extent is fitted into the frame (square units)
+        k = min(k, inner_h / (ymax - ymin))
+        lo, hi = np.array([xmin, ymin]), np.array([xmax, ymax])
+        height_mm = inner_h + 2 * margin_mm
+    else:
+        lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
+        k = (width_mm - 2 * margin_mm) / float(hi[0] - lo[0])
+        height_mm = k * float(hi[1] - lo[1]) + 2 * margin_mm
     # shown frame (y up) -> page (mm, y down)
     page = np.array([[k, 0, margin_mm - k * lo[0]], [0, -k, margin_mm + k * hi[1]], [0, 0, 1]])
+    what = (f"a {_fmt(width_mm)} x {_fmt(height_mm)} mm frame" if framed
+            else f"{rings} rings")
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink" '
         f'width="{_fmt(width_mm)}mm" height="{_fmt(height_mm)}mm" '
         f'viewBox="0 0 {_fmt(width_mm)} {_fmt(height_mm)}">',
-        f"<title>escherkit tiling, group {group.name} ({group.iuc}), {len(maps)} copies</title>",
+        f"<title>escherkit tiling, group {group.name} ({group.iuc}), {len(maps)} copies, "
+        f"{what}</title>",
     ]
     with_picture = tile_png is not None
+    defs = []
+    if framed:
+        defs.append(f'<clipPath id="frame" clipPathUnits="userSpaceOnUse"><rect '
+                    f'x="{_fmt(margin_mm)}" y="{_fmt(margin_mm)}" width="{_fmt(inner_w)}" '
+                    f'height="{_fmt(inner_h)}"/></clipPath>')
     if with_picture:
         data, (iw, ih), (ex0, ex1, ey0, ey1) = _tile_picture(tile_png, V, tile_extent)
         href = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
         # picture pixels (u right, w down) -> tile frame
         pic = np.array([[(ex1 - ex0) / iw, 0, ex0], [0, -(ey1 - ey0) / ih, ey1], [0, 0, 1]])
-        out.append("<defs>")
-        out.append(f'<image id="tile-picture" width="{iw}" height="{ih}" '
-                   f'preserveAspectRatio="none" href="{href}" xlink:href="{href}"/>')
+        defs.append(f'<image id="tile-picture" width="{iw}" height="{ih}" '
+                    f'preserveAspectRatio="none" href="{href}" xlink:href="{href}"/>')
         for i in range(len(maps)):
-            out.append(f'<clipPath id="clip-{i}" clipPathUnits="userSpaceOnUse">'
-                       f'<use href="#outline-{i}" xlink:href="#outline-{i}"/></clipPath>')
-        out.append("</defs>")
+            defs.append(f'<clipPath id="clip-{i}" clipPathUnits="userSpaceOnUse">'
+                        f'<use href="#outline-{i}" xlink:href="#outline-{i}"/></clipPath>')
+    if defs:
+        out += ["<defs>", *defs, "</defs>"]
+    if framed:
+        out.append('<g id="frame-content" clip-path="url(#frame)">')
+    if with_picture:
         out.append('<g id="pictures">')
         for i, g in enumerate(maps):
             M = page @ np.r_[g, [[0, 0, 1]]] @ pic
@@ -221,6 +288,8 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
                    f'colour-{colours[i]}" {fill} '
                    f'd="{_path_d(Qp)}"/>')
     out.append("</g>")
+    if framed:
+        out.append("</g>")
     out.append("</svg>")
     with atomic_open(path, "w") as f:
         f.write("\n".join(out) + "\n")

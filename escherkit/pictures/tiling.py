@@ -469,6 +469,54 @@ def default_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, aspect: fl
     return (cx - hw, cx + hw, cy - hh, cy + hh)
 
 
+def frame_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, size=(1.0, 1.0),
+                 cells: float | None = None, cell_size: float | None = None
+                 ) -> tuple[float, float, float, float]:
+    """The window ``(xmin, xmax, ymin, ymax)`` (shown frame) of a frame of ``size``
+    ``(H, W)``, centred on the tile, with the frame's aspect: what a tiling picture of
+    that size covers, edge to edge.
+
+    The scale is set by one of (the cell is a square of one lattice cell's area):
+
+    - ``cells``: cells across the frame's shorter side (default 3): a larger frame shows
+      the same copies at a finer scale (more detail);
+    - ``cell_size``: the cell's side in the frame's units (pixels for a PNG, mm for an
+      SVG): a larger frame shows more copies at the same scale.
+    """
+    H, W = (float(size), float(size)) if np.ndim(size) == 0 else (float(x) for x in size)
+    if not (H > 0 and W > 0 and math.isfinite(H * W)):
+        raise ValueError(f"size: expected a positive (H, W), got {size!r}")
+    if cells is not None and cell_size is not None:
+        raise ValueError(f"cells, cell_size: expected one of them, got {cells!r} and "
+                         f"{cell_size!r}")
+    side = math.sqrt(abs(np.linalg.det(group.lattice)))
+    if cell_size is not None:
+        if not (isinstance(cell_size, (int, float)) and math.isfinite(cell_size)
+                and cell_size > 0):
+            raise ValueError(f"cell_size: expected a positive number, got {cell_size!r}")
+        per_unit = float(cell_size) / side
+    else:
+        cells = 3.0 if cells is None else cells
+        if not (isinstance(cells, (int, float)) and math.isfinite(cells) and cells > 0):
+            raise ValueError(f"cells: expected a positive number, got {cells!r}")
+        per_unit = min(H, W) / (float(cells) * side)
+    cx, cy = rotation(phi) @ V.mean(axis=0)
+    hw, hh = 0.5 * W / per_unit, 0.5 * H / per_unit
+    return (cx - hw, cx + hw, cy - hh, cy + hh)
+
+
+def copies_meeting(group: GroupSpec, V: np.ndarray, canonical: np.ndarray, phi: float,
+                   extent) -> np.ndarray:
+    """Indices of the copies (``canonical`` maps, before ``phi``) whose bounding box
+    meets the window ``extent`` of the shown frame."""
+    xmin, xmax, ymin, ymax = extent
+    maps = shown_maps(canonical, phi)
+    P = np.einsum("kij,nj->kni", maps[:, :, :2], V) + maps[:, None, :, 2]
+    lo, hi = P.min(axis=1), P.max(axis=1)
+    keep = (hi[:, 0] >= xmin) & (lo[:, 0] <= xmax) & (hi[:, 1] >= ymin) & (lo[:, 1] <= ymax)
+    return np.flatnonzero(keep)
+
+
 def rings_to_cover(group: GroupSpec, V: np.ndarray, extent, phi: float = 0.0) -> int:
     """Rings of lattice cells whose copies cover the window ``extent`` (shown frame)."""
     xmin, xmax, ymin, ymax = extent
@@ -627,7 +675,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
                  size=2048, rings: int | None = None, colouring: str = "proper",
                  outline: bool = True, palette=None, seed: int = 0, extent=None,
                  outline_width: float | None = None, outline_colour=INK,
-                 background=PAPER, dtype: str = "float32") -> np.ndarray:
+                 background=PAPER, dtype: str = "float32", cells: float | None = None,
+                 cell_size: float | None = None) -> np.ndarray:
     """A picture of many copies of the textured tile, as in Escher's prints.
 
     Numbered steps: (1) the window ``extent`` and the copies that reach it; (2) the tile
@@ -669,9 +718,15 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     seed : int
         For ``colouring="random"``.
     extent : (xmin, xmax, ymin, ymax), optional
-        Window in the shown frame (after the rotation ``phi``); by default about three
-        lattice cells high, centred on the tile, with the aspect of ``size``.  Pixels are
-        square: the window is fitted into the image, anchored at its top-left corner.
+        Window in the shown frame (after the rotation ``phi``); by default the frame of
+        ``size`` centred on the tile (:func:`frame_extent`), covered edge to edge by
+        copies.  Pixels are square: an extent of another aspect is fitted into the image,
+        anchored at its top-left corner.
+    cells, cell_size : float, optional
+        The default window's scale, at most one of them (:func:`frame_extent`): lattice
+        cells across the shorter side (default 3; a larger ``size`` gives more detail:
+        the tile is rendered, and its texture sampled, at the output's scale), or the
+        cell's side in pixels (a larger ``size`` gives more copies).
     outline_colour, background : colour
         Ink of the outlines; paper where no copy reaches.
     dtype : {"float32", "uint8"}
@@ -696,7 +751,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         raise ValueError(f"dtype: expected 'float32' or 'uint8', got {dtype!r}")
     phi = float(phi)
     # 1. window and copies
-    extent = default_extent(group, V, phi, W / H) if extent is None else extent
+    if extent is None:
+        extent = frame_extent(group, V, phi, (H, W), cells=cells, cell_size=cell_size)
     xmin, xmax, ymin, ymax = (float(e) for e in extent)
     if not (xmax > xmin and ymax > ymin) or not all(
             math.isfinite(e) for e in (xmin, xmax, ymin, ymax)):
