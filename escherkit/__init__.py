@@ -11,6 +11,7 @@ The package is a house of wings, each importing only the wings below it (see
 ``escherkit/README.md``)::
 
     experiments/  sweeps, baselines, metrics tables, reports (papermill)
+    studio/       the tile editor: drag a tile's handles live, it stays a tile
     fit/          configs, the generation loop, escherize, outlines, load_run
     pictures/     tiling pictures, colourings, export (PNG, SVG, OBJ, STL)
     io/           run folders (lock, INCOMPLETE, weights-only loads), atomic writes
@@ -40,6 +41,7 @@ from .groups import (
     n_lattice_params,
 )
 from .pictures.tiling import colour_copies, plot_tile, plot_tiling, tiling_image
+from .studio.editor import TileEditor
 from .tile.checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
 from .tile.embedding import (
     OrbifoldTutte,
@@ -65,7 +67,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "GroupSpec", "OptimizeConfig", "OptimizeResult", "OrbifoldTutte", "TileMesh",
-    "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "colour_copies",
+    "TileEditor", "TileOptimizer", "TileReport", "TutteSystem", "check_tile", "colour_copies",
     "deform_group", "get_group", "group_names", "lattice_kind", "lattice_matrix",
     "lattice_params_from_matrix", "load_metrics", "load_run", "metrics", "n_lattice_params",
     "Run", "make_mesh", "optimize", "plot_tile", "plot_tiling", "random_theta",

@@ -15,7 +15,7 @@ from escherkit import _moved
 PACKAGE = Path(ek.__file__).parent
 # low to high: a module may import its own wing and the wings before it in this list
 WINGS = ["_optional", "data", "groups", "tile", "render", "guidance", "io", "pictures", "fit",
-         "experiments"]
+         "studio", "experiments"]
 TOP = {"__init__", "__main__", "_moved", "cli", "metrics", "reports", "nbclean"}  # the edge
 
 
@@ -51,7 +51,7 @@ def _imports(path, parts):
 def test_the_tree_is_the_wings():
     folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__"}
     assert folders == {"data", "groups", "tile", "render", "guidance", "io", "pictures", "fit",
-                       "experiments"} | ({"notebooks"} & folders)
+                       "studio", "experiments"} | ({"notebooks"} & folders)
     flat = {p.stem for p in PACKAGE.glob("*.py")}
     assert flat <= TOP | {"_optional"}, f"modules outside the wings: {sorted(flat - TOP)}"
     for wing in folders - {"notebooks", "data"}:
