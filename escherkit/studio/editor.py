@@ -201,11 +201,13 @@ class TileEditor:
         """Start again on a mesh of another resolution (undoable)."""
         self.set_group(self.shaper.base.name, resolution)
 
-    def save(self, run_dir=None, overwrite: bool = False) -> Path:
+    def save(self, run_dir=None, overwrite: bool = False, tiling_size: int = 1024) -> Path:
         """Write the tile as a run folder (``ek.load_run`` reads it; ``tile.png``,
-        ``tiling.png``, ``tiling.svg``, ``mesh.obj``, ``params.pt`` as any run)."""
+        ``tiling.png`` (``tiling_size`` pixels), ``tiling.svg``, ``mesh.obj``,
+        ``params.pt`` as any run)."""
         run_dir = Path(self.folder if run_dir is None else run_dir)
-        save_run(self.shaper, run_dir, overwrite=overwrite, phi=self.phi)
+        save_run(self.shaper, run_dir, overwrite=overwrite, phi=self.phi,
+                 tiling_size=tiling_size)
         self._say(f"saved the tile as the run folder {run_dir}")
         return run_dir
 
@@ -392,6 +394,7 @@ class TileEditor:
             label = {"load": "load run", "save": "save run"}.get(name, name.upper())
             w[name] = widgets.Button(description=label, layout={"width": "84px"})
         w["status"] = widgets.Label(value=self.status)
+        w["status"].add_class("ek-status")
         w["snapshot"] = widgets.Image(format="png", value=self.picture(),
                                       layout={"display": "none"})
         w["box"] = widgets.VBox([

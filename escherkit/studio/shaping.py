@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.special import expit
 
 from ..fit.optimize import OptimizeConfig, TileOptimizer, legacy_config, save_result
 from ..fit.runs import load_run
@@ -44,7 +45,7 @@ from ..groups.lattice import (
     n_lattice_params,
 )
 from ..groups.orbifold import corner_classes
-from ..io.runfolder import RunFolderError, RunLock, refuse_existing_run
+from ..io.runfolder import RunLock, read_config_dict, refuse_existing_run
 from ..tile.bounds import MAX_EXTENT_RATIO, extent_ratio, min_area_ratio
 from ..tile.checks import check_tile
 from ..tile.embedding import (
@@ -67,6 +68,8 @@ EDITOR_WEIGHT_RANGE = (0.01, 0.99)
 EDITOR_MIN_AREA = 1e-6
 #: Default weight of the handles that a drag holds in place (the dragged one has 1).
 HOLD_WEIGHT = 0.25
+#: Largest |theta| of a fit (the sigmoid of the weights is saturated to 1e-17 there).
+THETA_MAX = 40.0
 #: Most resolution the editor offers (a live fit wants a small mesh).
 MAX_EDITOR_RESOLUTION = 64
 
@@ -430,7 +433,7 @@ class TileShaper:
     def _weight_chain(self, Jw, theta, potential) -> np.ndarray:
         """``dV/dw`` (rows, E) -> ``dV/d(theta, potential)`` for the embedding's weights
         (see :meth:`~escherkit.OrbifoldTutte.weights`)."""
-        sig = 1.0 / (1.0 + np.exp(-theta))
+        sig = expit(theta)
         ds = self._span * sig * (1.0 - sig)
         lap = self.embedding.laplacian
         if lap == "directed":
@@ -518,6 +521,11 @@ class TileShaper:
                     lam *= 10.0
                     continue
                 u_new = u - J.T @ y
+                E = self.mesh.n_edges  # saturated weights: theta beyond +-40 changes nothing
+                u_new[:E] = np.clip(u_new[:E], -THETA_MAX, THETA_MAX)
+                if not np.all(np.isfinite(u_new)):
+                    lam *= 4.0
+                    continue
                 th2, pot2, lat2 = self._unpack(u_new, start)
                 try:
                     f2, x2, Vc2, V2 = self._solve(th2, pot2, lat2)
@@ -649,12 +657,8 @@ def shaper_from_run(run_dir, per_side: int = 2, interior: int = 0,
     Raises ValueError (:class:`~escherkit.io.runfolder.RunFolderError` for a folder
     escherkit did not write, FileNotFoundError for one that holds no finished run) with
     the reason; a run at a resolution beyond the editor's is refused by name."""
-    try:
-        run = load_run(run_dir)
-    except RunFolderError:
-        raise
-    except FileNotFoundError as err:
-        raise FileNotFoundError(f"run folder: {err}") from None
+    read_config_dict(run_dir, legacy_config)  # a foreign config.json: refused by name
+    run = load_run(run_dir)
     res = run.config.mesh_resolution
     if res > MAX_EDITOR_RESOLUTION:
         raise ValueError(f"run folder {run_dir}: expected a mesh resolution of at most "
