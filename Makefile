@@ -28,6 +28,16 @@ $(STAMP): pyproject.toml setup.py
 	  $(PY) -m pip install "torch==$(TORCH)"; \
 	fi
 	PYTHONWARNINGS="ignore:Editable installation" $(PY) -m pip install -e ".[dev]"
+	@# the tile editor's browser test: Debian's chromium and its driver, where apt-get can
+	@# (as root); elsewhere the test skips and says why
+	@if command -v chromium >/dev/null 2>&1 && command -v chromedriver >/dev/null 2>&1; then \
+	  echo "== chromium and chromedriver are installed: kept"; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  echo "== chromium + chromium-driver (apt-get) for the editor's browser test"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    chromium chromium-driver >/dev/null) \
+	  || echo "== apt-get could not install chromium: the browser test will skip"; \
+	fi
 	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $(STAMP)
 	@echo "== set-up done"
@@ -59,6 +69,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_step.py
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_escherize.py
+	$(PY) benchmarks/bench_editor.py
 	$(PY) benchmarks/stress_validity.py
 
 clean:

@@ -19,6 +19,7 @@ def load(name):
     ("bench_embedding", ["--quick", "--repeat", "1"]),
     ("bench_step", ["--repeat", "1", "--mesh", "6", "--size", "32", "--batch", "1"]),
     ("bench_render", ["--quick", "--repeats", "1"]),
+    ("bench_editor", ["--quick"]),
     ("stress_validity", ["--trials", "19", "--max-resolution", "3"]),
 ])
 def test_benchmark_runs(name, argv, capsys):

@@ -64,9 +64,13 @@ TAB10 = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e37
 INK = "#26242b"
 
 
-def _hex(rgb) -> str:
-    r, g, b = (int(round(255 * min(max(float(c), 0.0), 1.0))) for c in rgb[:3])
-    return f"#{r:02x}{g:02x}{b:02x}"
+def _hex(rgb) -> list[str]:
+    """``#rrggbb`` of each row of ``rgb`` (K, 3) in [0, 1] (a palette has few colours:
+    each is formatted once)."""
+    q = np.round(255 * np.clip(np.asarray(rgb, dtype=np.float64)[:, :3], 0, 1)).astype(int)
+    uniq, inv = np.unique(q, axis=0, return_inverse=True)
+    names = [f"#{r:02x}{g:02x}{b:02x}" for r, g, b in uniq]
+    return [names[i] for i in inv.ravel()]
 
 
 class TileEditor:
@@ -299,7 +303,7 @@ class TileEditor:
             "version": self.version,
             "V": np.round(V, 6).ravel().tolist(),
             "maps": np.round(maps.reshape(len(maps), 6), 6).tolist(),
-            "fills": [_hex(c) for c in fills] if self.colouring != "none"
+            "fills": _hex(fills) if self.colouring != "none"
             else ["#ffffff"] * len(maps),
             "tile_view": self._tile_view(V),
             "tiling_view": list(extent),

@@ -243,6 +243,7 @@ class TileShaper:
         self.handle_info = self._make_handles()
         self.handle_vertices = np.array([h.vertex for h in self.handle_info], dtype=np.int64)
         self._lambda = 1e-3
+        self._solved = None  # (state, its factorisation and tile): the fit's warm start
         p0 = np.zeros(self.n_lattice)
         if given.is_deformed:
             if not self.lattice_on:
@@ -469,9 +470,10 @@ class TileShaper:
             z = x[0::2] + 1j * x[1::2]
             Jw = -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]])[:, None])).real.T
         Jc = self._weight_chain(np.ascontiguousarray(Jw), theta, potential)
+        if not self.lattice_on:
+            return Jc
         A = self._A(lattice)
-        Jc = Jc.reshape(m, 2, -1)
-        J = np.einsum("rc,mcp->mrp", A, Jc).reshape(2 * m, -1)
+        J = np.einsum("rc,mcp->mrp", A, Jc.reshape(m, 2, -1)).reshape(2 * m, -1)
         if self.lattice_on:
             dA = self._dA(lattice)                                     # (2, 2, n_lat)
             JL = np.einsum("rcq,mc->mrq", dA, Vc[verts]).reshape(2 * m, -1)
@@ -501,7 +503,10 @@ class TileShaper:
 
         u = self._pack(start)
         theta, potential, lattice = self._unpack(u, start)
-        factors, x, Vc, V = self._solve(theta, potential, lattice)
+        if self._solved is not None and self._solved[0] is start:  # warm: its factors
+            factors, x, Vc, V = self._solved[1]
+        else:
+            factors, x, Vc, V = self._solve(theta, potential, lattice)
         r = sw * (V[verts] - T).ravel()
         cost = float(r @ r)
         lam = self._lambda
@@ -552,6 +557,7 @@ class TileShaper:
         if taken:
             self.state = ShapeState(_frozen(theta), _frozen(potential), _frozen(lattice),
                                     _frozen(V), _frozen(Vc))
+        self._solved = (self.state, (factors, x, Vc, V))
         first = next(iter(targets))
         dist = float(np.linalg.norm(self.state.V[first] - _check_target(targets[first])))
         return DragResult(self.state, dist, taken, False, "", True,
