@@ -8,6 +8,7 @@ distance, colour error, texture stretch, slivers and seconds.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import tempfile
 import time
@@ -40,7 +41,9 @@ def main(out="reports/figures/readme_picture.png", picture=PICTURES_DIR / "tropi
         run = ek.load_run(res.run_dir)
         q = json.loads((res.run_dir / "result.json").read_text())["quality"]
         fig, ax = plt.subplots(1, 4, figsize=(16, 4.4))
-        ax[0].imshow(np.moveaxis(pic.image(), 0, -1), interpolation="nearest")
+        rgb = np.moveaxis(pic.image(), 0, -1)
+        a = pic.coverage[..., None]
+        ax[0].imshow(rgb * a + (1 - a), interpolation="nearest")  # on white
         ax[0].set_title(f"target: {Path(picture).name} (CC BY 4.0)", fontsize=9)
         ax[1].imshow(np.moveaxis(run.texture, 0, -1), extent=(0, 1, 0, 1))
         ax[1].triplot(*run.mesh.uv.T, run.mesh.faces, lw=0.25, color="k")
@@ -52,7 +55,8 @@ def main(out="reports/figures/readme_picture.png", picture=PICTURES_DIR / "tropi
                         f"{q['colour_error']:.3f} · slivers {100 * q['slivers']:.1f}%",
                         fontsize=9)
         ax[3].imshow(Image.open(res.run_dir / "tiling.png"))
-        ax[3].set_title(f"tiling · {t_all:.0f} s in all (fit {t_fit:.0f} s)", fontsize=9)
+        ax[3].set_title(f"tiling · fit {t_fit:.0f} s, clean + map + save {t_all - t_fit:.1f} s\n"
+                        f"(a shared 2-core CPU, load {os.getloadavg()[0]:.0f})", fontsize=9)
         for a in ax:
             a.axis("off")
         fig.tight_layout()

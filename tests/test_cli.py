@@ -127,7 +127,7 @@ def test_bad_targets_are_one_line_errors(tmp_path, capsys):
     text = tmp_path / "notes.png"
     text.write_text("this is not a picture\n")
     assert main(["escherize", "--target", str(text), "--out", str(tmp_path / "x"), *TINY]) == 2
-    _one_line_error(capsys, "cannot be read as an image", "notes.png")
+    _one_line_error(capsys, "expected a PNG, JPEG or WebP picture", "notes.png")
     assert main(["escherize", "--target", str(tmp_path / "nowhere.png"), "--out",
                  str(tmp_path / "x"), *TINY]) == 2
     _one_line_error(capsys, "existing image file", "nowhere.png")

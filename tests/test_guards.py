@@ -63,10 +63,12 @@ def test_huge_targets_are_reduced_or_refused(tmp_path):
     assert time.perf_counter() - t < 5.0
     assert max(g.image.shape[-2:]) <= 1024 and g.image.shape[-2:] == g.mask.shape[-2:]
     assert 0.1 < float(mask.mean()) < 0.25  # the picture, reduced, not cropped
-    Image.new("L", (3000, 2000), 255).save(tmp_path / "wide.png")
+    wide = np.full((2000, 3000), 255, dtype=np.uint8)
+    wide[500:1500, 800:2200] = 0  # a figure on white
+    Image.fromarray(wide).save(tmp_path / "wide.png")
     assert max(load_target(tmp_path / "wide.png")[0].shape[-2:]) <= 1024
     (tmp_path / "huge.png").write_bytes(_png_header(9000, 8000))  # header only: no pixels
-    with pytest.raises(ValueError, match="at most 67108864 pixels, got 9000 x 8000"):
+    with pytest.raises(ValueError, match=r"at most 64 MP \(67108864 pixels\), got 9000 x 8000"):
         _quick(lambda: load_target(tmp_path / "huge.png"))
 
 

@@ -13,6 +13,7 @@ import torch
 from PIL import Image
 
 import escherkit as ek
+import escherkit.metrics
 from escherkit.cli import main
 from escherkit.fit.escherize import FitConfig, FitResult, fit_group
 from escherkit.fit.outline import load_outline, picture_outline, procrustes_distance
@@ -103,6 +104,10 @@ def test_the_texture_is_the_picture_and_the_map_finds_its_colours(tmp_path):
     vt = [ln.split()[1:] for ln in (run_dir / "mesh.obj").read_text().splitlines()
           if ln.startswith("vt ")]
     np.testing.assert_allclose(np.array(vt, float), run.mesh.uv, atol=1e-8)
+    # the measures of the saved run, as escherkit.metrics computes them
+    again = ek.metrics.run_picture_quality(run, pic)
+    assert again["colour_error"] == pytest.approx(saved.quality["colour_error"], abs=1e-3)
+    assert again["slivers"] == saved.quality["slivers"]
 
 
 def test_a_grey_picture_stays_grey_and_a_white_background_is_read():

@@ -689,7 +689,7 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
 def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: float,
               texture: np.ndarray, params: dict, history: list, summary: dict,
               tiling_size: int = 1024, report: TileReport | None = None,
-              note: str = "saving the results") -> TileReport:
+              note: str = "saving the results", colouring: str = "proper") -> TileReport:
     """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
     mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
     the validity numbers), the folder marked INCOMPLETE until the last is written.
@@ -697,7 +697,8 @@ def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: 
     ``V`` (n, 2) is the tile of ``group`` (deformed), ``mesh.uv`` its texture coordinates
     into ``texture`` (C, H, W) in [0, 1]; ``params`` the tensors of params.pt.  The tile
     is checked (:func:`escherkit.check_tile`) unless its ``report`` is given; an invalid
-    one is refused before anything is written.  The caller holds the folder's lock.
+    one is refused before anything is written.  ``colouring``: of the tiling pictures
+    (``"none"`` shows a picture texture untinted).  The caller holds the folder's lock.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -715,10 +716,11 @@ def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: 
     save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
     tex = torch.from_numpy(np.ascontiguousarray(texture, dtype=np.float32))
     save_png(run_dir / "tiling.png", tiling_image(mesh, V, tex, group, phi=phi,
-                                                  size=tiling_size))
+                                                  size=tiling_size, colouring=colouring))
     ppu = 512 / float(np.max(np.ptp(V, axis=0)))
     picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu)
-    save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi)
+    save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi,
+                    colouring=colouring)
     out = {"steps": 0, "phi": phi, "lattice": group.linear.tolist(), "valid": report.ok,
            "flipped": report.flipped, "boundary_residual": report.boundary_residual,
            "overlap": report.overlap, "gap": report.gap, **summary}

@@ -300,6 +300,7 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
         fields["save_seconds"] = {**saved.seconds, "prepare": t1 - t0}
         report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
                            saved.texture, params, [], fields, tiling_size=tiling_size,
-                           report=saved.report, note="saving the fitted tile")
+                           report=saved.report, note="saving the fitted tile",
+                           colouring="none" if saved.texture.shape[0] == 3 else "proper")
     return OptimizeResult(saved.mesh, saved.group, saved.V, saved.phi, saved.theta,
                           saved.texture, [], report, out_dir, config, saved.potential)
