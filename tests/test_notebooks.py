@@ -77,3 +77,19 @@ def test_notebook_executes_at_tiny_parameters(path, tmp_path):
              if o.get("output_type") == "stream" and o.get("name") == "stderr"
              and any(k in o.text for k in ("X server", "without encryption", "WARN|"))]
     assert not noise, noise
+
+
+def test_notebooks_count_the_group_variants_right():
+    """Prose that counts the catalogue ("24 variants", "19 basic tiles") says how many
+    group variants there are."""
+    import re
+
+    import escherkit as ek
+
+    n = len(ek.group_names())
+    for path in NOTEBOOKS:
+        for cell in nbformat.read(path, 4).cells:
+            if cell.cell_type != "markdown":
+                continue
+            for count in re.findall(r"(\d+) (?:group )?(?:variants|basic tiles)", cell.source):
+                assert int(count) == n, f"{path.name}: {count} variants/basic tiles, not {n}"
