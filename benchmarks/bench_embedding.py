@@ -45,9 +45,9 @@ def sparse_step(emb, system, theta, serial_blas=True):
 
 def dense_step(emb, theta):
     s = emb.system
-    coef = torch.sparse_csr_tensor(
-        torch.from_numpy(s.coef.indptr), torch.from_numpy(s.coef.indices),
-        torch.from_numpy(s.coef.data), size=s.coef.shape, dtype=torch.float64)
+    c = s.coef.tocoo()  # COO: torch's CSR tensors warn that they are in beta
+    coef = torch.sparse_coo_tensor(np.vstack([c.row, c.col]), c.data, size=c.shape,
+                                   dtype=torch.float64, check_invariants=True).coalesce()
     const = torch.from_numpy(s.const)
     rows, cols = torch.from_numpy(s.rows), torch.from_numpy(s.cols)
     rhs = torch.from_numpy(s.rhs)
@@ -56,7 +56,7 @@ def dense_step(emb, theta):
     def run():
         theta.grad = None
         w = emb.weights(theta)
-        data = const + (coef @ w[:, None])[:, 0]
+        data = const + torch.sparse.mm(coef, w[:, None])[:, 0]
         A = torch.zeros(N, N, dtype=torch.float64).index_put((rows, cols), data)
         x = torch.linalg.solve(A, rhs)
         (x ** 2).sum().backward()

@@ -175,7 +175,8 @@ def test_composite_guidance_zero_at_target_on_any_plain_background():
     x = torch.rand(1, 1, 48, 48, requires_grad=True)
     out = g(x, torch.ones(1, 1, 48, 48))
     out.loss.backward()
-    assert float(out.loss) > 1e-3 and x.grad.abs().sum() > 0 and 0 < out.diagnostics["iou"] < 1
+    assert float(out.loss.detach()) > 1e-3 and x.grad.abs().sum() > 0
+    assert 0 < out.diagnostics["iou"] < 1
 
 
 # ------------------------------------------------------------------------- baselines
