@@ -61,6 +61,11 @@ def test_escherize_then_render_tiling(tmp_path, capsys):
     assert "not allowed with argument" in capsys.readouterr().err
     assert main(["render-tiling", str(out), "--cells", "0"]) == 2
     assert "--cells: expected a positive number, got 0.0" in capsys.readouterr().err
+    (out / "result.json").write_text("{")
+    assert main(["render-tiling", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {out / 'result.json'}: expected JSON, got text that is not (line 1, column 2: "
+        "Expecting property name enclosed in double quotes)")
 
 
 def test_fixed_lattice_switch(tmp_path):
@@ -90,7 +95,7 @@ def test_bad_group_is_a_clear_error(tmp_path, capsys):
 
 def test_render_tiling_of_a_non_run(tmp_path, capsys):
     assert main(["render-tiling", str(tmp_path)]) == 2
-    assert "not a finished run" in capsys.readouterr().err
+    assert "expected a finished run folder" in capsys.readouterr().err
     assert main(["render-tiling", str(tmp_path / "nowhere")]) == 2
     assert "no such folder" in capsys.readouterr().err
 
@@ -213,3 +218,12 @@ def test_generate_flags_and_messages_in_cli_terms(tmp_path, capsys):
     assert rc == 2 and "--model" in err and "--allow-download" in err
     for python_name in ("model=", "local_files_only", "pass "):
         assert python_name not in err, python_name
+
+
+def test_render_tiling_of_a_folder_that_is_not_a_run_says_so_once(tmp_path, capsys):
+    (tmp_path / "half").mkdir()
+    (tmp_path / "half" / "config.json").write_text("{")
+    assert main(["render-tiling", str(tmp_path / "half")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: {tmp_path / 'half'}: expected a finished run folder (config.json, "
+                   "params.pt, mesh.obj, result.json), missing params.pt, mesh.obj, result.json")

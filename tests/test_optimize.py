@@ -247,7 +247,8 @@ def test_load_run_refuses_what_is_not_a_finished_run(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         optimize(small(steps=3), out_dir=tmp_path / "half", callback=interrupt,
                  progress=False)
-    with pytest.raises(FileNotFoundError, match="not a finished run.*missing.*has not finished"):
+    with pytest.raises(FileNotFoundError,
+                       match="expected a finished run folder.*missing.*has not finished"):
         ek.load_run(tmp_path / "half")
 
 

@@ -137,15 +137,16 @@ def load_run(run_dir) -> Run:
         hint = (" (it has a checkpoint: the run has not finished; resume it with "
                 "--resume / optimize(..., resume=True))" if (run_dir / "checkpoint.pt").exists()
                 else "")
-        raise FileNotFoundError(f"{run_dir} is not a finished run: expected "
-                                f"{', '.join(RUN_FILES)}, missing {', '.join(missing)}{hint}")
+        raise FileNotFoundError(f"{run_dir}: expected a finished run folder "
+                                f"({', '.join(RUN_FILES)}), missing {', '.join(missing)}"
+                                f"{hint}")
+    config = OptimizeConfig.from_dict(read_config_dict(run_dir, legacy_config),
+                                      check_files=False)  # a foreign config.json: refused
     try:
-        config = OptimizeConfig.from_dict(read_config_dict(run_dir, legacy_config),
-                                          check_files=False)
         result = json.loads((run_dir / "result.json").read_text())
     except json.JSONDecodeError as err:
-        raise ValueError(f"{run_dir}: config.json or result.json is not valid JSON ({err})"
-                         ) from err
+        raise ValueError(f"{run_dir / 'result.json'}: expected JSON, got text that is not "
+                         f"(line {err.lineno}, column {err.colno}: {err.msg})") from None
     params = load_pt(run_dir / "params.pt", "parameters")
     for key in ("theta", "phi", "texture_logits"):
         if key not in params:
