@@ -231,3 +231,90 @@ def test_simple_starts_are_kept_when_the_closest_placements_self_intersect():
     assert sum(_is_simple(s.x) for s in kept) >= 2
     assert sum(_is_simple(s.x) for s in kept) >= sum(_is_simple(s.x) for s in loose)
     assert min(s.score for s in loose) <= min(s.score for s in kept) + 1e-12
+
+
+def test_cached_null_space_equals_a_fresh_one():
+    from escherkit.fit.escherize import _setup
+
+    cfg = FitConfig()
+    for group in ("2222", "xx", "632/pentagon", "o"):
+        res = cfg.resolution_for(group)
+        mesh, cached = _setup(group, res)
+        assert _setup(group, res)[1] is cached  # made once
+        fresh = boundary_space(ek.make_mesh(group, res), group)
+        np.testing.assert_allclose(cached.N @ cached.N.T, fresh.N @ fresh.N.T, atol=1e-12)
+        np.testing.assert_allclose(cached.x0, fresh.x0, atol=1e-12)
+        np.testing.assert_array_equal(cached.loop, fresh.loop)
+
+
+@pytest.mark.parametrize("group", ["2222", "xx", "632", "o/hexagon"])
+def test_batched_start_solves_equal_the_one_by_one_ones(group):
+    from escherkit.fit.escherize import (
+        _params_from_corners,
+        _rotations,
+        _solve_start,
+        _solve_starts,
+        _target_at,
+        _target_sampling,
+    )
+
+    target = simplify_outline(load_outline("lizard"), 60)
+    mesh = ek.make_mesh(group, 7)
+    space = boundary_space(mesh, group)
+    kind = ek.lattice_kind(group)
+    Wd, tw = _target_sampling(target)
+    rng = np.random.default_rng(0)
+    base = space.rest_param[space.corner_pos]
+    tau = base[None] + rng.uniform(0, 1, (12, 1)) + rng.uniform(-0.02, 0.02, (12, len(base)))
+    angles = rng.uniform(0, np.pi, 12)
+    R = _rotations(angles) if kind == "stretch" else None
+    w = _target_at(Wd, _params_from_corners(space, tau))
+    scores, x, L = _solve_starts(space, kind, w, R, tw)
+    for k in range(12):
+        s, xk, Lk, _ = _solve_start(space, kind, w[k], None if R is None else R[k], tw)
+        assert scores[k] == pytest.approx(s, abs=1e-9)
+        np.testing.assert_allclose(x[k], xk, atol=1e-8)
+        np.testing.assert_allclose(L[k], Lk, atol=1e-8)
+
+
+def test_stretch_starts_are_distinct_modulo_pi():
+    # theta and theta + pi give the same least-squares start: the angles are taken in
+    # [0, pi) and no two starts kept are the same boundary
+    target = simplify_outline(load_outline("fish"), 60)
+    mesh = ek.make_mesh("xx", 9)
+    space = boundary_space(mesh, "xx")
+    starts = global_starts(space, "stretch", target, offsets=16, rotations=6, refine=3,
+                           keep=4)
+    assert len(starts) == 4
+    assert all(0.0 <= s.rotation < np.pi for s in starts)
+    for i, a in enumerate(starts):
+        for b in starts[i + 1:]:
+            assert abs(a.score - b.score) > 1e-7 * a.score or \
+                np.abs(a.x - b.x).max() > 1e-6
+
+
+def test_fit_weights_are_the_embeddings_and_the_potential_moves():
+    from escherkit.fit.escherize import _global_stage, _Tile
+
+    target = simplify_outline(load_outline("fish"), 60)
+    cfg = FitConfig(**TINY)
+    stage = _global_stage(target, "o", cfg)
+    tile = _Tile(stage, cfg)
+    emb = ek.OrbifoldTutte(stage.mesh, "o", weight_range=cfg.weight_range)
+    rng = np.random.default_rng(1)
+    theta = rng.normal(0, 3, stage.mesh.n_edges)
+    phi = rng.normal(0, 2, len(stage.mesh.faces))
+    with torch.no_grad():
+        emb.potential.copy_(torch.from_numpy(phi))
+        ref = emb.weights(torch.from_numpy(theta)).numpy()
+    w, _ = tile.weights(theta, phi)
+    np.testing.assert_allclose(w, ref, atol=1e-12)
+    # positive for the fit's wide range too (the smoothed |c| is narrower than its lo)
+    assert w.min() > 0.8 * cfg.weight_range[0] * (1 - 1e-9)
+    r = fit_group(target, "o", cfg)
+    assert r.valid and r.potential is not None and np.abs(r.potential).max() > 0
+    emb = ek.OrbifoldTutte(r.mesh, "o", weight_range=cfg.weight_range)
+    with torch.no_grad():
+        emb.potential.copy_(torch.from_numpy(r.potential))
+        V = emb(torch.from_numpy(r.theta)).numpy()
+    np.testing.assert_allclose(V, r.V, atol=1e-9)

@@ -170,3 +170,54 @@ def test_text_polygon_and_simplify(tmp_path):
         warnings.simplefilter("error")
         P = load_outline("bird")  # a shipped target: one component, no warning
     assert len(P) > 100 and signed_area(P) > 0
+
+
+def _legs(n=50, seed=3):
+    """A star with thin legs, its vertices unevenly spaced (so that starting at another
+    vertex shifts the arc-length samples by a fraction of a sample)."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 2 * np.pi, n))
+    r = 1.0 + 0.7 * np.cos(6 * t) ** 8
+    return np.stack([r * np.cos(t), r * np.sin(t)], axis=1)
+
+
+def test_distance_does_not_depend_on_where_either_outline_starts():
+    from escherkit.fit.outline import _shift_scores
+
+    P, Q = _legs(), _similar(_legs(57, seed=8), angle=0.3)
+    d0 = procrustes_distance(P, Q)
+    tile_rolled = [procrustes_distance(np.roll(P, k, axis=0), Q) for k in range(len(P))]
+    target_rolled = [procrustes_distance(P, np.roll(Q, k, axis=0)) for k in range(len(Q))]
+    assert max(abs(d - d0) for d in tile_rolled + target_rolled) < 1e-9
+    assert max(procrustes_distance(np.roll(P, k, axis=0), P) for k in range(len(P))) < 1e-9
+
+    # whole-sample shifts of samples from each outline's first vertex (the old distance)
+    def whole(u, w, n=120):
+        u, w = resample_closed(u, n), resample_closed(w, n)
+        return float(_shift_scores(u - u.mean(0), w - w.mean(0)).min())
+
+    old = [whole(np.roll(P, k, axis=0), Q) for k in range(len(P))]
+    assert max(old) - min(old) > 1e-4
+    # and the continuous phase is never farther than the best whole-sample shift
+    assert d0 <= min(whole(P, np.roll(Q, k, axis=0)) for k in range(len(Q))) + 1e-12 or \
+        d0 <= whole(P, Q) + 1e-12
+
+
+def test_batched_resampling_and_numpy_gradient_agree_with_the_torch_loss():
+    from escherkit.fit.outline import procrustes_value_grad, resample_batch, target_samples
+
+    P = _legs()
+    Ps = np.stack([P, 2.0 * P[::-1], np.roll(P, 7, axis=0)])
+    for phase in (0.0, 0.37, 118.9):
+        batch = resample_batch(Ps, 120, phase)
+        for k in range(3):
+            np.testing.assert_allclose(batch[k], resample_closed(Ps[k], 120, phase),
+                                       atol=1e-12)
+    w = target_samples(_similar(SHAPE), 120)
+    for phase in (0.0, 3.37, 118.9):
+        d, g = procrustes_value_grad(P, w, 120, phase)
+        Pt = torch.tensor(P, requires_grad=True)
+        loss, _ = procrustes_loss(Pt, torch.from_numpy(w), 120, shift=phase)
+        loss.backward()
+        assert d == pytest.approx(float(loss.detach()), abs=1e-14)
+        np.testing.assert_allclose(g, Pt.grad.numpy(), atol=1e-12)

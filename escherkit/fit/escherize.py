@@ -453,9 +453,10 @@ def _solve_starts(space: BoundarySpace, kind: str, w: np.ndarray, R: np.ndarray 
     Gt = G.transpose(0, 2, 1)
     M = Gt @ G - NtG.transpose(0, 2, 1) @ NtG
     rhs = Gt @ space.Px0
-    scale = np.maximum(np.trace(M, axis1=1, axis2=2), 1e-300)[:, None, None]
-    M = M + 1e-13 * scale * np.eye(pl + r)
-    q = np.linalg.solve(M, rhs[..., None])                           # (K, p, 1)
+    try:
+        q = np.linalg.solve(M, rhs[..., None])                       # (K, p, 1)
+    except np.linalg.LinAlgError:   # a degenerate placement (its map fails the det test)
+        q = np.linalg.pinv(M, hermitian=True) @ rhs[..., None]
     # x = x0 + N N^T (G q - x0) = Px0 + N (N^T G q)
     x = (space.Px0[:, None] + N @ (NtG @ q))[..., 0].reshape(K, b, 2)
     Gq = (G @ q)[..., 0].reshape(K, b, 2)
@@ -986,8 +987,8 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
                 rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
                            "start_score": stages[i].score_or_none,
                            "start_distance": r.start_distance,
-                           "seconds": r.seconds, "refined": True,
-                           "steps": max(h["steps"] for h in r.history)}
+                           "seconds": r.seconds, "global_seconds": stages[i].seconds,
+                           "refined": True, "steps": max(h["steps"] for h in r.history)}
                 if progress is not None:
                     progress(rows[i])
                 if r.valid and (best is None or r.distance < best.distance):
@@ -996,7 +997,8 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         if i not in rows:
             rows[i] = {"group": st.group.name, "distance": None, "valid": None,
                        "start_score": st.score_or_none, "start_distance": st.score_or_none,
-                       "seconds": st.seconds, "refined": False}
+                       "seconds": st.seconds, "global_seconds": st.seconds,
+                       "refined": False}
             if progress is not None:
                 progress(rows[i])
     table = [rows[i] for i in range(len(stages))]
