@@ -26,6 +26,17 @@ placements often self-intersect, and no tile can follow such a start) and the be
 procrustes distance is kept; every result is checked with :func:`escherkit.check_tile`.
 :func:`escherize_groups` gives every group its global start and refines only the groups
 whose starts come closest to the target (``FitConfig.refine_groups``).
+
+Speed (issue 20): what depends only on the group and the mesh resolution (the mesh, its
+Tutte system and fill-reducing ordering, the null space ``N``) is made once per process
+(:func:`_setup`); the target is resampled once for all groups; the placements of a
+round are solved together (:func:`_solve_starts`: the normal equations of the projected
+design, at most six unknowns, batched, and one batched resampling and FFT for their
+scores); the refinement runs in numpy (Adam on theta, the face potential and the
+lattice; one sparse factorisation and one adjoint solve per step, no autograd); and of
+the groups explored only the ``FitConfig.finish`` runs closest after the exploration are
+refined to the end.  For the translation groups the fit moves the balanced Laplacian's
+face potential as well as theta (the symmetric weights alone do not reach every tile).
 """
 
 from __future__ import annotations
