@@ -26,6 +26,17 @@ placements often self-intersect, and no tile can follow such a start) and the be
 procrustes distance is kept; every result is checked with :func:`escherkit.check_tile`.
 :func:`escherize_groups` gives every group its global start and refines only the groups
 whose starts come closest to the target (``FitConfig.refine_groups``).
+
+Speed (issue 20): what depends only on the group and the mesh resolution (the mesh, its
+Tutte system and fill-reducing ordering, the null space ``N``) is made once per process
+(:func:`_setup`); the target is resampled once for all groups; the placements of a
+round are solved together (:func:`_solve_starts`: the normal equations of the projected
+design, at most six unknowns, batched, and one batched resampling and FFT for their
+scores); the refinement runs in numpy (Adam on theta, the face potential and the
+lattice; one sparse factorisation and one adjoint solve per step, no autograd); and of
+the groups explored only the ``FitConfig.finish`` runs closest after the exploration are
+refined to the end.  For the translation groups the fit moves the balanced Laplacian's
+face potential as well as theta (the symmetric weights alone do not reach every tile).
 """
 
 from __future__ import annotations
@@ -450,9 +461,10 @@ def _solve_starts(space: BoundarySpace, kind: str, w: np.ndarray, R: np.ndarray 
     Gt = G.transpose(0, 2, 1)
     M = Gt @ G - NtG.transpose(0, 2, 1) @ NtG
     rhs = Gt @ space.Px0
-    scale = np.maximum(np.trace(M, axis1=1, axis2=2), 1e-300)[:, None, None]
-    M = M + 1e-13 * scale * np.eye(pl + r)
-    q = np.linalg.solve(M, rhs[..., None])                           # (K, p, 1)
+    try:
+        q = np.linalg.solve(M, rhs[..., None])                       # (K, p, 1)
+    except np.linalg.LinAlgError:   # a degenerate placement (its map fails the det test)
+        q = np.linalg.pinv(M, hermitian=True) @ rhs[..., None]
     # x = x0 + N N^T (G q - x0) = Px0 + N (N^T G q)
     x = (space.Px0[:, None] + N @ (NtG @ q))[..., 0].reshape(K, b, 2)
     Gq = (G @ q)[..., 0].reshape(K, b, 2)
@@ -983,8 +995,8 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
                 rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
                            "start_score": stages[i].score_or_none,
                            "start_distance": r.start_distance,
-                           "seconds": r.seconds, "refined": True,
-                           "steps": max(h["steps"] for h in r.history)}
+                           "seconds": r.seconds, "global_seconds": stages[i].seconds,
+                           "refined": True, "steps": max(h["steps"] for h in r.history)}
                 if progress is not None:
                     progress(rows[i])
                 if r.valid and (best is None or r.distance < best.distance):
@@ -993,7 +1005,8 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         if i not in rows:
             rows[i] = {"group": st.group.name, "distance": None, "valid": None,
                        "start_score": st.score_or_none, "start_distance": st.score_or_none,
-                       "seconds": st.seconds, "refined": False}
+                       "seconds": st.seconds, "global_seconds": st.seconds,
+                       "refined": False}
             if progress is not None:
                 progress(rows[i])
     table = [rows[i] for i in range(len(stages))]
