@@ -56,7 +56,9 @@ function render({ model, el }) {
   const tileP = panel(root, size, "ek-tile-panel");
   const tilingP = panel(root, size, "ek-tiling-panel");
   const defs = svgEl("defs", {}, tilingP.svg);
-  const tilePath = svgEl("path", { id: uid + "-tile" }, defs);
+  // vector-effect is not inherited: the referenced path itself keeps its strokes thin
+  const tilePath = svgEl("path", { id: uid + "-tile", "vector-effect": "non-scaling-stroke" },
+                         defs);
   const copies = svgEl("g", { class: "ek-tiling" }, tilingP.world);
   const meshPath = svgEl("path", { class: "ek-mesh", fill: "none", stroke: "#bbb",
                                    "stroke-width": 0.6, "vector-effect": "non-scaling-stroke" },
