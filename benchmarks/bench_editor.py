@@ -64,7 +64,7 @@ class AdamFollower:
                 return step, float(cost)
             cost.backward()
             self.opt.step()
-        return cap, float(cost)
+        return cap, float(cost.detach())
 
 
 def gesture(editor, k, moves):
@@ -94,30 +94,35 @@ def bench_group(group, mesh, moves, cap):
     w = np.array([1.0] + [shaper.hold] * len(holds))
     anchor = shaper.state
     ours, base, capped, sizes, valid = [], [], 0, [], True
+    ours_cpu, base_cpu = [], []
     redraw(editor, shaper.state)  # warm caches (colouring, angle targets)
     for p in path:
         T = np.vstack([p[None], anchor.V[holds]])
         with serial():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = shaper.drag(k, p, steps=LIVE_STEPS, anchor=anchor)
             sizes.append(redraw(editor, res.state))
             ours.append(time.perf_counter() - t0)
+            ours_cpu.append(time.process_time() - c0)
             valid &= bool(editor.report.ok)
             goal = float((w[:, None] * (res.state.V[verts] - T) ** 2).sum())
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             n, _ = adam.follow(verts, T, w, goal * (1 + 1e-9), cap)
             with torch.no_grad():
                 Vb = adam.vertices().numpy()
             redraw(editor, ShapeState(adam.theta.detach().numpy(), None, adam.lat.detach(
                 ).numpy(), Vb, Vb))
             base.append(time.perf_counter() - t0)
+            base_cpu.append(time.process_time() - c0)
             capped += n >= cap
         editor._show(res.state)
     end = shaper.drag(k, path[-1], steps=40, anchor=anchor)
     return {"group": group, "vertices": shaper.mesh.n_vertices, "handles": len(verts),
             "ours_ms": 1e3 * float(np.median(ours)), "ours_p90_ms": 1e3 * float(
                 np.percentile(ours, 90)), "adam_ms": 1e3 * float(np.median(base)),
-            "adam_capped": int(capped), "moves": len(path), "message_kb": np.mean(sizes) / 1e3,
+            "ours_cpu_ms": 1e3 * float(np.median(ours_cpu)),
+            "adam_cpu_ms": 1e3 * float(np.median(base_cpu)), "adam_capped": int(capped),
+            "moves": len(path), "message_kb": np.mean(sizes) / 1e3,
             "valid": valid and bool(shaper.check().ok), "end_distance": end.distance}
 
 
@@ -135,18 +140,24 @@ def main(argv=None):
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"tile editor drag update at mesh {mesh}, {moves} pointer moves, load average "
           f"{load:.1f} on {os.cpu_count()} CPUs")
-    print(f"{'group':>8} {'verts':>5} {'hdl':>3} {'ours ms':>8} {'p90':>6} {'adam ms':>8} "
-          f"{'ratio':>6} {'capped':>6} {'msg kB':>6} valid  end distance")
+    print("wall-clock medians (ms), and CPU time (ms: the process's, on one thread - what an "
+          "idle core takes)")
+    print(f"{'group':>8} {'verts':>5} {'hdl':>3} {'ours ms':>8} {'p90':>6} {'cpu':>6} "
+          f"{'adam ms':>8} {'cpu':>7} {'ratio':>6} {'capped':>6} {'msg kB':>6} valid  "
+          "end distance")
     rows = []
     for g in groups:
         r = bench_group(g, mesh, moves, cap)
         rows.append(r)
         print(f"{r['group']:>8} {r['vertices']:>5} {r['handles']:>3} {r['ours_ms']:>8.1f} "
-              f"{r['ours_p90_ms']:>6.1f} {r['adam_ms']:>8.1f} "
+              f"{r['ours_p90_ms']:>6.1f} {r['ours_cpu_ms']:>6.1f} {r['adam_ms']:>8.1f} "
+              f"{r['adam_cpu_ms']:>7.1f} "
               f"{r['adam_ms'] / r['ours_ms']:>5.1f}x {r['adam_capped']:>3}/{r['moves']:<2} "
               f"{r['message_kb']:>6.1f} {str(r['valid']):>5}  {r['end_distance']:.2e}")
     med = float(np.median([r["ours_ms"] for r in rows]))
-    print(f"median over groups: ours {med:.1f} ms per drag update (goal <= 100 ms)")
+    cpu = float(np.median([r["ours_cpu_ms"] for r in rows]))
+    print(f"median over groups: ours {med:.1f} ms wall, {cpu:.1f} ms CPU per drag update "
+          "(goal <= 100 ms)")
     return rows
 
 
