@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import shapely
 import torch
 
 import escherkit as ek
@@ -129,9 +130,11 @@ def test_random_theta_stays_representable():
 
 def test_a_long_thin_tile_is_checked_with_only_the_copies_over_its_window(monkeypatch):
     """A tile stretched 1000:1 (a deformed lattice) crosses one lattice cell with thousands
-    of copies' bounding boxes: check_tile gathers exactly those (not a square of rings of
-    side reach / shortest vector, which would be millions) and still finds it valid; a
-    moved copy among them is still caught."""
+    of copies' bounding boxes: _copies_over gathers exactly the copies that meet the window
+    (not a square of rings of side reach / shortest vector, which would be millions);
+    check_tile measures the tiling's image under a map that makes the tile round (a few
+    copies) and still finds it valid; a moved copy among them is still caught; and over
+    the cap of copies it measures a smaller window instead of refusing (issue 18)."""
     import escherkit.tile.checks as checks
 
     A = np.diag([np.exp(3.5), np.exp(-3.5)])
@@ -139,16 +142,24 @@ def test_a_long_thin_tile_is_checked_with_only_the_copies_over_its_window(monkey
     mesh = ek.make_mesh("xx", 8)
     V = ek.OrbifoldTutte(mesh, "xx")(ek.random_theta(mesh, 1.0, 3)).detach().numpy() @ A.T
     r = ek.check_tile(mesh, g, V)
-    assert r.ok and 100 < r.n_copies < 20_000, r
-    maps = checks._copies_over(g, V, checks.outline(mesh, V), *np.split(
-        np.array(box_around(V, g)), 2))
+    assert r.ok and 0 < r.n_copies < 100 and not r.copies_capped, r
+    P = checks.outline(mesh, V)
+    lo, hi = np.split(np.array(box_around(V, g)), 2)
+    maps = checks._copies_over(g, V, P, lo, hi)
+    assert 100 < len(maps) < 20_000
     assert np.allclose(maps[0], np.concatenate([np.eye(2), np.zeros((2, 1))], axis=1))
+    # exactly the copies whose outline meets the window: each one does, and together they
+    # cover it, once
+    Q = np.matmul(P[None], maps[:, :, :2].transpose(0, 2, 1)) + maps[:, None, :, 2]
+    assert shapely.intersects(shapely.polygons(Q), shapely.box(*lo, *hi)).all()
+    overlap, gap = checks.tiling_overlap_gap(list(Q), (*lo, *hi))
+    assert overlap < 1e-9 and gap < 1e-9
     moved = maps.copy()
     moved[1, :, 2] += 0.05
     assert not ek.check_tile(mesh, g, V, maps=moved).ok
-    monkeypatch.setattr(checks, "MAX_CHECK_COPIES", 50)
-    with pytest.raises(ValueError, match="cannot be checked or drawn"):
-        ek.check_tile(mesh, g, V)
+    monkeypatch.setattr(checks, "MAX_CHECK_COPIES", 4)
+    r = ek.check_tile(mesh, g, V)
+    assert r.ok and r.copies_capped and 0 < r.n_copies <= 4 and "window" in r.note, r
 
 
 def box_around(V, g):
@@ -189,3 +200,107 @@ def test_a_tile_stretched_into_a_thread_is_not_called_valid():
     assert float(theta.std()) < 3.5
     assert extent_ratio("22x/hexagon", W) <= MAX_EXTENT_RATIO
     assert ek.check_tile(m, "22x/hexagon", W).ok
+
+
+# ------------------------------------------------------------------ issue 18, items 1-2, 7
+def test_a_stretched_valid_tile_is_judged_not_refused():
+    """Item 1: a plain random_theta tile within the extent bound (740) once raised "483024
+    copies (at most 200000)"; it is valid, judged in seconds, the measure over the copies
+    that fit said so; and a valid 2222 tile under a legal map turned 45 degrees and
+    stretched 200 times is valid, quickly."""
+    import time
+
+    g = ek.get_group("2222/hexagon")
+    m = ek.make_mesh(g, 18)
+    V = ek.OrbifoldTutte(m, g)(ek.random_theta(m, 3.1241159029078545, 124453167)).detach()
+    t0 = time.perf_counter()
+    r = ek.check_tile(m, g, V)
+    assert r.ok, str(r)
+    assert time.perf_counter() - t0 < 15  # (22.8 s for a milder tile before; ~2 s here)
+    assert r.copies_capped and "window" in r.note and 0 < r.n_copies
+
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    A = np.array([[c, -s], [s, c]]) @ np.diag([200.0, 1 / 200.0])
+    m2 = ek.make_mesh("2222", 10)
+    V2 = ek.OrbifoldTutte(m2, "2222")(ek.random_theta(m2, 2.0, 5)).detach().numpy() @ A.T
+    t0 = time.perf_counter()
+    r2 = ek.check_tile(m2, ek.get_group("2222").deformed(A), V2)
+    assert r2.ok and r2.extent_ratio > 200, str(r2)
+    assert time.perf_counter() - t0 < 5
+
+
+def test_a_saturated_tile_under_a_lattice_map_is_not_a_false_alarm():
+    """Item 2(a): group o, resolution 4, a saturated +-30 field under the lattice map of
+    parameters (1.3958, -1.0681): GEOS's clip_by_rect threw on a valid copy and the tile
+    was called INVALID with overlap = gap = inf."""
+    from escherkit.groups.lattice import lattice_matrix
+
+    g = ek.get_group("o")
+    m = ek.make_mesh(g, 4)
+    A = lattice_matrix(g, torch.tensor([1.3958, -1.0681])).numpy()
+    X = m.vertices
+    d = X[m.edges[:, 1]] - X[m.edges[:, 0]]
+    a = 5 * np.pi / 180
+    theta = torch.as_tensor(np.where(d @ [np.cos(a), np.sin(a)] > 0, 30.0, -30.0))
+    V = ek.OrbifoldTutte(m, g)(theta).detach().numpy() @ A.T
+    r = ek.check_tile(m, g.deformed(A), V)
+    assert r.ok and r.overlap < 1e-9 and r.gap < 1e-9, str(r)
+
+
+def test_the_angle_tolerance_follows_what_float64_can_hold():
+    """Item 2(b): *x at resolution 28 with a face potential x1000: the tile is valid
+    (overlap and gap at round-off) but its angle defect is 2.9e-6 by round-off alone
+    (triangles 4e-6 of the mean), past the old fixed 1e-6; the tolerance grows with
+    1/edge and the residual.  A round tile keeps a tight tolerance."""
+    from escherkit.tile.checks import ANGLE_TOL_MIN
+
+    g = ek.get_group("*x")
+    m = ek.make_mesh(g, 28)
+    emb = ek.OrbifoldTutte(m, g)
+    rng = np.random.default_rng(128)
+    with torch.no_grad():
+        emb.potential.copy_(torch.as_tensor(1000 * rng.standard_normal(len(m.faces))))
+        V = emb().numpy()
+    r = ek.check_tile(m, g, V)
+    assert r.angle_defect > 2 * ANGLE_TOL_MIN  # past the old fixed tolerance
+    assert r.ok and r.angle_ratio < 0.1 and r.overlap < 1e-9 and r.gap < 1e-9, str(r)
+    # a round tile: its defect is at round-off, far below its tolerance
+    m2 = ek.make_mesh("442", 6)
+    W = ek.OrbifoldTutte(m2, "442")().detach().numpy()
+    assert ek.check_tile(m2, "442", W).angle_ratio < 1e-6
+
+
+def test_the_gauge_translation_is_no_boundary_violation():
+    """Item 2(c): a valid tile moved along a translation that commutes with the group
+    (o: any; xx, **: along the mirror or glide axis) keeps every boundary condition; the
+    pin of the solve is not one of them.  A move the group does not allow still fails."""
+    m = ek.make_mesh("o", 8)
+    V = ek.OrbifoldTutte(m, "o")().detach().numpy()
+    r = ek.check_tile(m, "o", V + [0, 0.3])
+    assert r.ok and r.boundary_residual < 1e-12, str(r)
+    for name in ("xx", "**"):
+        mesh = ek.make_mesh(name, 8)
+        W = ek.OrbifoldTutte(mesh, name)(ek.random_theta(mesh, 1.0, 1)).detach().numpy()
+        from escherkit.groups.orbifold import translation_symmetries
+
+        (d,) = translation_symmetries(ek.get_group(name))
+        assert ek.check_tile(mesh, name, W + 0.37 * d).ok
+        normal = np.array([-d[1], d[0]])
+        bad = ek.check_tile(mesh, name, W + 0.37 * normal)
+        assert not bad.ok and bad.boundary_residual > 0.1
+
+
+def test_check_tile_input_errors_are_one_line():
+    """Item 7: an empty ``maps`` raised IndexError; complex V was silently cut to its real
+    part."""
+    m = ek.make_mesh("442", 4)
+    V = ek.OrbifoldTutte(m, "442")().detach().numpy()
+    with pytest.raises(ValueError, match=r"maps: expected a \(K, 2, 3\) array .*K >= 1.*"
+                                         r"shape \(0, 2, 3\)"):
+        ek.check_tile(m, "442", V, maps=np.zeros((0, 2, 3)))
+    with pytest.raises(ValueError, match="maps: expected"):
+        ek.check_tile(m, "442", V, maps=np.zeros((3, 2, 2)))
+    with pytest.raises(ValueError, match="V: expected real positions, got a complex"):
+        ek.check_tile(m, "442", V + 1e-3j)
+    with pytest.raises(ValueError, match="V: expected real positions"):
+        ek.check_tile(m, "442", torch.as_tensor(V + 0j))

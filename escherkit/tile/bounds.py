@@ -18,7 +18,14 @@ def as_numpy(V) -> np.ndarray:
     """``V`` as an (n, 2) finite float64 array (from a tensor or anything array-like)."""
     if hasattr(V, "detach"):
         V = V.detach().cpu().numpy()
-    V = np.asarray(V, dtype=np.float64)
+    if np.iscomplexobj(V):  # float64 would keep the real part only, silently
+        raise ValueError(f"V: expected real positions, got a complex array "
+                         f"({np.asarray(V).dtype})")
+    try:
+        V = np.asarray(V, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"V: expected an (n, 2) array of numbers, got "
+                         f"{type(V).__name__}") from None
     if V.ndim != 2 or V.shape[1] != 2:
         raise ValueError(f"V: expected shape (n, 2), got {V.shape}")
     if not np.all(np.isfinite(V)):
