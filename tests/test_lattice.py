@@ -348,3 +348,37 @@ def test_a_deformed_group_carries_the_lattice_the_closure_search_finds(name):
         t0 = time.perf_counter()
         far = ek.get_group(name).deformed(lattice_matrix(name, torch.tensor([6.0, 0.0][:n])))
         assert far.lattice.shape == (2, 2) and time.perf_counter() - t0 < 0.5
+
+
+def test_the_step_guard_judges_the_deformed_tile():
+    """Issue 18 item 3: a legal lattice map can stretch a valid tile past the extent bound;
+    the guard judged only the canonical tile, so a ``lattice=True`` run could end on a tile
+    that saving refuses.  A lattice step of s = 8 (a stretch of e^8 ~ 3000) is shortened
+    until the deformed tile is within the bound, by safe_step and in a run."""
+    from escherkit.tile.bounds import MAX_EXTENT_RATIO, extent_ratio
+    from escherkit.tile.embedding import safe_step
+
+    g = ek.get_group("xx")
+    mesh = ek.make_mesh(g, 6)
+    emb = ek.OrbifoldTutte(mesh, g)
+    lat = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.SGD([emb.theta, lat], lr=1.0)
+    emb.theta.grad = torch.zeros_like(emb.theta)
+    lat.grad = torch.tensor([-8.0], dtype=torch.float64)
+    frac = safe_step(emb, opt.step, lattice_params=lat)
+    assert 0 < frac < 1 and 0 < float(lat.detach()) < 8
+    A = lattice_matrix(g, lat.detach())
+    V = emb().detach() @ A.T
+    assert extent_ratio(g, V) <= MAX_EXTENT_RATIO
+    assert ek.check_tile(mesh, g.deformed(A.numpy()), V).ok
+
+    # a run whose lattice rate makes Adam's first step s = 8 ends on a valid tile
+    cfg = ek.OptimizeConfig(group="xx", guidance={"kind": "image", "target": "bird"},
+                            mesh_resolution=6, render_size=32, batch_size=1, steps=2,
+                            texture_size=16, lattice=True, lr_lattice=8.0, augment=False)
+    run = ek.TileOptimizer(cfg)
+    for _ in range(cfg.steps):
+        run.step()
+    group = run.deformed_group()
+    V = run.vertices().detach()
+    assert ek.check_tile(run.mesh, group, V).ok, str(ek.check_tile(run.mesh, group, V))

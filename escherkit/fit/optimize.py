@@ -567,7 +567,8 @@ class TileOptimizer:
         # not be resumed exactly); the interrupt is raised right after it
         with _interrupts_deferred():
             # a step that would squeeze a triangle below float64's reach is shortened
-            safe_step(self.embedding, self.optimizer.step)
+            safe_step(self.embedding, self.optimizer.step,
+                      lattice_params=self.lattice_params if self.lattice_active else None)
             self.step_count += 1
             row = {"step": self.step_count, "loss": float(loss.detach()),
                    "textured": int(textured), "phi": float(self.phi.detach()),

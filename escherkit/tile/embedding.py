@@ -24,6 +24,7 @@ import torch
 
 from ..groups import GroupSpec, get_group
 from ..groups import isometry as iso
+from ..groups.lattice import lattice_matrix
 from ..groups.orbifold import CornerClass, corner_classes, translation_symmetries
 from .bounds import MIN_AREA_RATIO, representable_margin
 from .mesh import TileMesh
@@ -158,35 +159,53 @@ def random_theta(mesh: TileMesh, std: float, seed: int, smooth: bool = True,
     return lo * theta
 
 
-def tile_representable(embedding, theta: torch.Tensor | None = None) -> bool:
+def tile_representable(embedding, theta: torch.Tensor | None = None,
+                       lattice_params: torch.Tensor | None = None) -> bool:
     """True when the tile of ``embedding`` (at ``theta``, default its own parameters) has
     no triangle below :data:`~escherkit.tile.checks.MIN_AREA_RATIO` of the mean triangle and
-    is no more than :data:`~escherkit.tile.checks.MAX_EXTENT_RATIO` times its size."""
+    is no more than :data:`~escherkit.tile.checks.MAX_EXTENT_RATIO` times its size.
+
+    ``lattice_params``: judge the deformed tile ``V @ A.T`` instead, ``A =
+    lattice_matrix(group, lattice_params)`` (a lattice map keeps the areas but can stretch
+    a tile past the extent bound)."""
     with torch.no_grad():
         V = embedding(theta)
+        if lattice_params is not None and len(lattice_params):
+            A = lattice_matrix(embedding.group, lattice_params.detach().to(V.dtype))
+            V = V @ A.to(V.device).T
     return representable_margin(embedding.mesh, V) >= MIN_AREA_RATIO
 
 
-def safe_step(embedding, step, max_halvings: int = 10) -> float:
+def safe_step(embedding, step, max_halvings: int = 10,
+              lattice_params: torch.Tensor | None = None) -> float:
     """Run ``step()`` (e.g. ``optimizer.step``) and keep the tile representable.
 
     The parameters of ``embedding`` (``theta`` and, for the balanced Laplacian, the
     potential) are remembered before the step; if the tile after it has a triangle below
-    :data:`~escherkit.tile.checks.MIN_AREA_RATIO` of the mean, the step of these parameters is
+    :data:`~escherkit.tile.checks.MIN_AREA_RATIO` of the mean, or is stretched past
+    :data:`~escherkit.tile.checks.MAX_EXTENT_RATIO`, the step of these parameters is
     halved, up to ``max_halvings`` times, then undone.  The exact theorem keeps every
     tile valid; this keeps the float64 tile valid too (a run cannot end on a tile that
-    saving refuses).  Other parameters of the optimiser (texture) keep their full step.
-    Costs one extra solve per call.  Returns the fraction of the step kept (1, 1/2, ...,
-    or 0).
+    saving refuses).
+
+    ``lattice_params`` (the optimised lattice map's parameters, when there are any): the
+    tile judged is the deformed one, ``V @ A.T``, and the lattice step is shortened with
+    the others (a legal lattice map can stretch a valid tile past the extent bound).
+    Other parameters of the optimiser (texture) keep their full step.  Costs one extra
+    solve per call.  Returns the fraction of the step kept (1, 1/2, ..., or 0).
     """
     params = list(embedding.parameters())
+    if lattice_params is not None and len(lattice_params):
+        params.append(lattice_params)
+    else:
+        lattice_params = None
     before = [p.detach().clone() for p in params]
     step()
     if all(torch.equal(p, b) for p, b in zip(params, before)):
         return 1.0  # the tile did not move (e.g. texture-only steps): no solve needed
     frac = 1.0
     for k in range(max_halvings + 1):
-        if tile_representable(embedding):
+        if tile_representable(embedding, lattice_params=lattice_params):
             return frac
         if k == max_halvings:
             break
