@@ -61,7 +61,7 @@ class AdamFollower:
             self.opt.zero_grad()
             cost = (w[:, None] * (self.vertices()[verts] - T) ** 2).sum()
             if float(cost.detach()) <= goal:
-                return step, float(cost)
+                return step, float(cost.detach())
             cost.backward()
             self.opt.step()
         return cap, float(cost.detach())
