@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "at the same scale. Detail is bounded by the run's texture and mesh: "
                     "past one texture pixel per picture pixel the texture is magnified.")
     r.add_argument("run_dir", help="a run folder written by generate or escherize")
-    r.add_argument("--size", type=_picture_size, default=(2048, 2048), metavar="N|WxH",
+    r.add_argument("--size", default="2048", metavar="N|WxH",
                    help="picture size in pixels: N (square) or WxH, e.g. 3000x2000 "
                         "(default: 2048)")
     scale = r.add_mutually_exclusive_group()
@@ -319,20 +319,21 @@ def _escherize(args) -> int:
 
 def _picture_size(text: str) -> tuple[int, int]:
     """``N`` or ``WxH`` -> (H, W) pixels."""
-    parts = text.lower().split("x")
+    parts = str(text).lower().split("x")
     try:
         values = [int(p) for p in parts]
     except ValueError:
         values = []
     if len(values) not in (1, 2) or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected N or WxH positive pixels, got {text!r}")
+        raise ValueError(f"--size: expected a positive number of pixels, N or WxH, got "
+                         f"{text!r}")
     W, H = (values[0], values[0]) if len(values) == 1 else values
     return H, W
 
 
 def _render_tiling(args) -> int:
 
-    H, W = args.size if isinstance(args.size, tuple) else (args.size, args.size)
+    H, W = _picture_size(args.size)
     if args.colouring not in COLOURINGS:
         raise ValueError(f"--colouring: expected one of {COLOURINGS}, got {args.colouring!r}")
     for name, value in (("--cells", args.cells), ("--cell-size", args.cell_size)):

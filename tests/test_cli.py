@@ -53,9 +53,9 @@ def test_escherize_then_render_tiling(tmp_path, capsys):
         run.mesh, run.V, torch.from_numpy(run.texture), run.group, phi=run.phi,
         size=(64, 96), cell_size=20.0, dtype="uint8"))
     capsys.readouterr()
-    with pytest.raises(SystemExit):
-        main(["render-tiling", str(out), "--size", "96x0"])
-    assert "--size: expected N or WxH positive pixels, got '96x0'" in capsys.readouterr().err
+    assert main(["render-tiling", str(out), "--size", "96x0"]) == 2
+    assert "--size: expected a positive number of pixels, N or WxH, got '96x0'" in \
+        capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["render-tiling", str(out), "--cells", "2", "--cell-size", "20"])
     assert "not allowed with argument" in capsys.readouterr().err
@@ -199,7 +199,7 @@ def test_existing_run_needs_resume_or_overwrite(tmp_path, capsys):
     # render-tiling's bad input
     capsys.readouterr()
     assert main(["render-tiling", out, "--size", "0"]) == 2
-    _one_line_error(capsys, "--size: expected a positive number of pixels, got 0")
+    _one_line_error(capsys, "--size: expected a positive number of pixels, N or WxH, got '0'")
     assert main(["render-tiling", out, "--size", "20000"]) == 2
     _one_line_error(capsys, "at most")
     assert main(["render-tiling", out, "--size", "32", "--out",
