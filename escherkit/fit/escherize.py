@@ -602,9 +602,9 @@ def _refine_corners(space, kind, Wd, starts: list, rounds: int, step: float,
                     angle_step: float = 0.0, tw=None, simple=None, sub: int = 1) -> list:
     """Coordinate descent on the corner parameters (and, for the stretch lattices, the
     rotation before the stretch, kept in [0, pi)) of several starts at once, halving a
-    start's steps when none of its moves improves.  A round tries, coordinate after
-    coordinate, the four moves -2, -1, +1, +2 steps of every start in one batch and takes
-    each start's best.  ``simple`` (one flag per start): its moves may not make the
+    start's steps when none of its moves improves.  Each coordinate tries the moves -1,
+    +1, -2, +2 steps in turn, each from the start's best so far (one batch over all the
+    starts per move).  ``simple`` (one flag per start): its moves may not make the
     boundary self-intersect."""
     S = len(starts)
     if S == 0 or rounds == 0:
@@ -619,41 +619,32 @@ def _refine_corners(space, kind, Wd, starts: list, rounds: int, step: float,
     flags = np.zeros(S, dtype=bool) if simple is None else np.asarray(simple, dtype=bool)
     st = np.full(S, step)
     ast = np.full(S, angle_step)
-    moves = np.array([-1.0, 1.0, -2.0, 2.0])
     for _ in range(rounds):
         improved = np.zeros(S, dtype=bool)
         for k in range(c + (1 if stretch else 0)):
-            ct = np.repeat(tau[:, None, :], 4, 1)               # (S, 4, c)
-            ca = np.repeat(ang[:, None], 4, 1)                   # (S, 4)
-            if k < c:
-                ct[:, :, k] += moves[None, :] * st[:, None]
-            else:
-                ca = np.mod(ca + moves[None, :] * ast[:, None], np.pi)
-            ext = np.concatenate([ct, ct[..., :1] + 1.0], -1)
-            ok = np.all(np.diff(ext, axis=-1) > 1e-3, -1).ravel()
-            ct, ca = ct.reshape(-1, c), ca.ravel()
-            cs = np.full(4 * S, np.inf)
-            cx = np.zeros((4 * S,) + x.shape[1:])
-            cL = np.zeros((4 * S, 2, 2))
-            if ok.any():
-                w = _target_at(Wd, _params_from_corners(space, ct[ok]))
-                cs[ok], cx[ok], cL[ok] = _solve_starts(
-                    space, kind, w, _rotations(ca[ok]) if stretch else None, tw, sub)
-            cs = cs.reshape(S, 4)
-            better = cs < score[:, None]
-            test = better & flags[:, None]
-            if test.any():
-                idx = np.nonzero(test.ravel())[0]
-                bad = ~_are_simple(cx[idx])
-                cs.ravel()[idx[bad]] = np.inf
-            j = np.argmin(cs, 1)
-            best = cs[np.arange(S), j]
-            upd = best < score
-            if upd.any():
-                pick = np.arange(S)[upd] * 4 + j[upd]
-                tau[upd], ang[upd], score[upd] = ct[pick], ca[pick], best[upd]
-                x[upd], L[upd] = cx[pick], cL[pick]
-                improved |= upd
+            for d in (-1.0, 1.0, -2.0, 2.0):
+                ct, ca = tau.copy(), ang.copy()
+                if k < c:
+                    ct[:, k] += d * st
+                else:
+                    ca = np.mod(ca + d * ast, np.pi)
+                ext = np.concatenate([ct, ct[:, :1] + 1.0], -1)
+                ok = np.all(np.diff(ext, axis=-1) > 1e-3, -1)
+                if not ok.any():
+                    continue
+                cs, cx, cL = _solve_starts(
+                    space, kind, _target_at(Wd, _params_from_corners(space, ct[ok])),
+                    _rotations(ca[ok]) if stretch else None, tw, sub)
+                idx = np.nonzero(ok)[0]
+                better = cs < score[idx]
+                test = better & flags[idx]
+                if test.any():
+                    better[test] = _are_simple(cx[test])
+                if better.any():
+                    i = idx[better]
+                    tau[i], ang[i], score[i] = ct[i], ca[i], cs[better]
+                    x[i], L[i] = cx[better], cL[better]
+                    improved[i] = True
         st[~improved] *= 0.5
         ast[~improved] *= 0.5
     return [Start(float(score[i]), x[i], L[i], tau[i], float(ang[i])) for i in range(S)]
