@@ -118,11 +118,11 @@ class FitConfig:
     match_vertices: int = 0
     simple_starts: bool = True
     refine_groups: int = 6
-    finish: int = 0
+    finish: int = 4
     starts: int = 4
-    fit_steps: int = 60
+    fit_steps: int = 40
     steps: int = 150
-    explore_steps: int = 40
+    explore_steps: int = 30
     lr: float = 0.15
     lr_lattice: float = 0.02
     lr_potential: float = 0.02
