@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .experiments.sweep import RESULTS, sweep
@@ -12,7 +15,7 @@ from .fit.optimize import OptimizeConfig, legacy_config, optimize, resolve_devic
 from .fit.outline import load_outline
 from .fit.runs import load_run
 from .groups import get_group, group_names
-from .io.runfolder import refuse_existing_run
+from .io.runfolder import claim_run_dir, refuse_existing_run
 from .pictures.export import save_png
 from .pictures.tiling import COLOURINGS, tiling_image
 
@@ -175,8 +178,47 @@ def _error(err: BaseException) -> int:
 BAD_INPUT = (ValueError, OSError, ImportError)
 
 
+def _check_args(args) -> None:
+    """Checks of options that no config object makes, before any work (ValueError)."""
+    steps = getattr(args, "texture_steps", None)
+    if steps is not None and steps < 0:
+        raise ValueError(f"--texture-steps: expected a number of steps >= 0, got {steps}")
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (a kill, a scheduler's stop) is handled as Ctrl-C: the run stops the way
+    it does on Ctrl-C (a checkpoint, the lock released, no empty folder left), through the
+    SIGINT handler of the moment (which holds it back during an optimiser update)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        current = signal.getsignal(signal.SIGINT)
+        if callable(current):
+            current(signal.SIGINT, frame)
+        else:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        _check_args(args)
+    except ValueError as err:
+        return _error(err)
+    with _terminate_as_interrupt():
+        return _main(args)
+
+
+def _main(args) -> int:
     if args.command == "groups":
 
         for name in group_names():
@@ -222,7 +264,7 @@ def main(argv=None) -> int:
                                                      "target": args.target}).device)
             except BAD_INPUT as err:
                 return _error(err)
-            return _escherize(args)
+            return _escherize_claimed(args)
         if args.group == "auto" or args.groups:
             print("error: --method render fits one group; give --group NAME",
                   file=sys.stderr)
@@ -247,6 +289,19 @@ def main(argv=None) -> int:
     return 0
 
 
+def _escherize_claimed(args) -> int:
+    """:func:`_escherize` with ``--out`` locked first (a busy folder is refused before the
+    fit, in a moment) and created only for the run: a refused, failed or stopped run leaves
+    no empty folder and no lock."""
+    try:
+        with claim_run_dir(args.out) as lock, lock.lent():
+            return _escherize(args)
+    except BAD_INPUT as err:
+        return _error(err)
+    except KeyboardInterrupt:
+        return 130
+
+
 def _escherize(args) -> int:
     import time
     import warnings
@@ -265,7 +320,12 @@ def _escherize(args) -> int:
         refuse_existing_run(out, args.overwrite, legacy_config)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            target = load_outline(args.target)
+            try:
+                target = load_outline(args.target)
+            except (OverflowError, FloatingPointError) as err:  # e.g. 1e300 coordinates
+                raise ValueError(f"--target: expected an outline of coordinates float64 "
+                                 f"can square (below about 1e150), got {args.target} "
+                                 f"({type(err).__name__})") from None
         for w in caught:
             print(f"warning: {w.message}", file=sys.stderr)
         kw = {"steps": args.steps} if args.steps is not None else {}

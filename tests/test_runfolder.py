@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 
 import pytest
 import torch
@@ -190,3 +191,192 @@ def test_a_foreign_config_json_is_refused_not_overwritten(tmp_path, text, capsys
     rc = main(["escherize", "--target", "fish", "--out", str(out), "--overwrite"])
     assert rc == 2 and "not written by escherkit" in capsys.readouterr().err
     assert (out / "config.json").read_text() == text
+
+
+# --------------------------------------------------------------- issue 18 items 4, 6-8
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_a_finished_fit_run_is_not_overwritten(run, capsys):
+    """Item 4: a folder holding a finished run without a checkpoint (what the outline fit
+    writes) was silently replaced by a render run; it is refused unless --overwrite."""
+    (run / "checkpoint.pt").unlink()
+    before = (run / "result.json").read_text()
+    rc = main(["escherize", "--method", "render", "--group", "442", "--steps", "1",
+               "--target", "bird", "--out", str(run), "--mesh-resolution", "5",
+               "--resolution", "24", "--texture-size", "8"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds a run already" in err and "--overwrite" in err
+    assert "--resume" not in err  # nothing to resume: no checkpoint
+    assert (run / "result.json").read_text() == before and is_finished(run)
+    with pytest.raises(RunFolderError, match="holds a run already"):
+        optimize(small(), out_dir=run, progress=False)
+    assert (run / "result.json").read_text() == before
+    res = optimize(small(), out_dir=run, progress=False, overwrite=True)
+    assert res.report.ok and is_finished(run)
+
+
+def test_a_stale_lock_taken_over_by_two_writers_goes_to_one(tmp_path, monkeypatch):
+    """Item 6: writer A finds a stale lock; before A takes it over, writer B (another
+    process) takes it.  A must not remove B's fresh lock: one of them holds it."""
+    import escherkit.io.runfolder as rf
+
+    out = tmp_path / "race"
+    out.mkdir()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    (out / LOCK).write_text(json.dumps({"pid": dead.pid, "host": os.uname().nodename}))
+    script = (f"import sys, time; sys.path.insert(0, {REPO!r})\n"
+              "from escherkit.io.runfolder import RunLock, RunFolderError\n"
+              f"lock = RunLock({str(out)!r})\n"
+              "try:\n    lock.acquire()\nexcept RunFolderError:\n    print('refused', flush=True)\n"
+              "else:\n    print('held', flush=True); time.sleep(60)\n")
+    other = {}
+    real_alive = rf._alive
+
+    def delayed(pid):  # A is about to judge the old lock: B comes in now
+        if not other:
+            other["p"] = p = subprocess.Popen([sys.executable, "-c", script],
+                                              stdout=subprocess.PIPE, text=True)
+            other["said"] = p.stdout.readline().strip()
+        return real_alive(pid)
+
+    monkeypatch.setattr(rf, "_alive", delayed)
+    a = RunLock(out)
+    try:
+        try:
+            a.acquire()
+        except RunFolderError:
+            pass
+        said = other.get("said")
+        assert not (a.held and said == "held"), "both writers hold the lock"
+        assert a.held or said == "held"
+    finally:
+        a.release()
+        if "p" in other:
+            other["p"].kill()
+            other["p"].wait()
+
+
+def test_a_second_run_on_a_busy_out_is_refused_at_once(tmp_path, capsys):
+    """Issue 19 item 6: the lock was taken only when saving, so a second escherize on a
+    busy --out worked for a minute (the fit of every group) before it was refused."""
+    import time
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    sleeper = subprocess.Popen(["sleep", "60"])
+    try:
+        (out / LOCK).write_text(json.dumps({"pid": sleeper.pid, "host": os.uname().nodename}))
+        t0 = time.perf_counter()
+        rc = main(["escherize", "--target", "fish", "--out", str(out)])
+        took = time.perf_counter() - t0
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    err = capsys.readouterr().err
+    assert rc == 2 and "in use by another run" in err and f"process {sleeper.pid}" in err
+    assert took < 5, took
+    assert sorted(p.name for p in out.iterdir()) == [LOCK]  # nothing written, lock kept
+
+
+@pytest.mark.parametrize("stop", [ValueError("a picture too small"), KeyboardInterrupt()])
+def test_a_refused_or_stopped_escherize_leaves_no_folder(tmp_path, monkeypatch, capsys, stop):
+    """Item 8: a run refused (or stopped) after its folder was made left it empty; the
+    folder the run made is removed again, with its lock."""
+    import escherkit.fit.escherize as esc
+
+    def fail(*args, **kwargs):
+        raise stop
+
+    monkeypatch.setattr(esc, "fit_optimizer", fail)
+    out = tmp_path / "new" / "run"
+    rc = main(["escherize", "--target", "fish", "--group", "442", "--steps", "2",
+               "--out", str(out)])
+    assert rc == (2 if isinstance(stop, ValueError) else 130)
+    assert not out.exists() and not out.parent.exists()
+
+
+def test_sigterm_stops_a_run_like_ctrl_c(tmp_path):
+    """Item 8: a killed (SIGTERM) raster run left its lock behind; it now stops as on
+    Ctrl-C: a checkpoint to resume from, no lock."""
+    import signal
+    import sys
+    import time
+
+    out = tmp_path / "term"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "escherkit", "escherize", "--method", "render", "--group",
+         "442", "--target", "fish", "--steps", "100000", "--mesh-resolution", "5",
+         "--resolution", "24", "--texture-size", "8", "--checkpoint-every", "1",
+         "--out", str(out)], cwd=REPO, env={**os.environ, "PYTHONPATH": REPO},
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        while not (out / "checkpoint.pt").exists() and time.time() - t0 < 120:
+            time.sleep(0.2)
+        assert (out / "checkpoint.pt").exists()
+        p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=60)[1]
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert "--resume" in err
+    assert not (out / LOCK).exists() and (out / INCOMPLETE).exists()
+
+
+def test_cli_input_checks_come_first(tmp_path, capsys):
+    """Item 8: --texture-steps -3 was accepted; item 7: a polygon with 1e300 coordinates
+    gave an OverflowError traceback.  Both are one-line errors and leave no folder."""
+    out = tmp_path / "o"
+    assert main(["escherize", "--target", "fish", "--texture-steps", "-3",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--texture-steps: expected a number of steps >= 0, got -3" in err
+    poly = tmp_path / "huge.txt"
+    poly.write_text("0 0\n1e300 0\n1e300 1e300\n0 1e300\n")
+    assert main(["escherize", "--target", str(poly), "--group", "442",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --target") and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_params_of_the_wrong_types_are_refused_with_a_message(run, capsys):
+    """Item 7: weights_only loading lets lists and dicts through; a params.pt whose theta
+    or lattice is a list, or texture_logits a dict, gave an AttributeError."""
+    from escherkit.fit.runs import load_run
+
+    good = torch.load(run / "params.pt", weights_only=True)
+    for key, bad in [("theta", good["theta"].tolist()), ("lattice", [0.1, 0.2]),
+                     ("texture_logits", {"a": 1}), ("phi", "0.5"),
+                     ("theta", good["theta"] + float("nan"))]:
+        torch.save({**good, key: bad}, run / "params.pt")
+        with pytest.raises(ValueError, match=f"expected '{key}' to be a"):
+            load_run(run)
+        assert main(["render-tiling", str(run), "--size", "16"]) == 2
+        err = capsys.readouterr().err
+        assert f"'{key}'" in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1
+
+
+def test_messages_do_not_quote_a_file_read_through_a_symlink(run, tmp_path, capsys):
+    """Item 8: an error about a run's file quoted its contents (a mesh.obj or
+    history.csv that is a symlink to another file)."""
+    from escherkit.fit.runs import load_run, read_history
+
+    secret = tmp_path / "secret"
+    secret.write_text("v token-8f3a2c hunter2\nf 1 2 3\n")
+    (run / "mesh.obj").unlink()
+    (run / "mesh.obj").symlink_to(secret)
+    with pytest.raises(ValueError) as info:
+        load_run(run)
+    assert "hunter2" not in str(info.value) and "token" not in str(info.value)
+    assert main(["render-tiling", str(run), "--size", "16"]) == 2
+    assert "hunter2" not in capsys.readouterr().err
+    hist = tmp_path / "history.csv"
+    hist.write_text("step,loss\n1,hunter2\n")
+    with pytest.raises(ValueError) as info:
+        read_history(hist)
+    assert "hunter2" not in str(info.value) and "line 2" in str(info.value)

@@ -115,6 +115,49 @@ def test_default_resources_ask_a_gpu_for_cuda_runs():
     assert sw._resources(ek.OptimizeConfig(), lambda c: {"num_cpus": 2}) == {"num_cpus": 2}
 
 
+def test_bad_specs_are_refused_before_any_run(tmp_path, capsys):
+    """Issue 18 items 7-8, issue 19 item 8: an unknown guidance kind was caught only inside
+    the run (exit 1); a spec of 100,000 nested brackets gave a RecursionError; /dev/null
+    was "no such file"; a value of the spec file was quoted back."""
+    spec = {"base": {**TINY, "guidance": {"kind": "imagee", "target": "bird"}}}
+    with pytest.raises(ValueError, match=r"guidance kind: expected one of \['image', "
+                                         r"'composite', 'sds'\], got 'imagee'"):
+        sw.expand(spec)
+    path = tmp_path / "kind.json"
+    path.write_text(json.dumps(spec))
+    out = tmp_path / "sweep"
+    assert cli_main(["sweep", str(path), "--out", str(out)]) == 2
+    assert "guidance kind" in capsys.readouterr().err and not out.exists()
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000)
+    with pytest.raises(ValueError, match="nested too deeply"):
+        sw.expand(deep)
+    assert cli_main(["sweep", str(deep), "--out", str(out)]) == 2
+    assert "nested too deeply" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="expected a JSON file, got '/dev/null', which is "
+                                         "not a regular file"):
+        sw.expand("/dev/null")
+    assert cli_main(["sweep", "/dev/null", "--out", str(out)]) == 2
+    assert "no such file" not in capsys.readouterr().err
+    with pytest.raises(ValueError) as info:
+        sw.expand({"base": "hunter2-secret"})
+    assert "hunter2" not in str(info.value) and "a str" in str(info.value)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_a_cuda_sweep_without_cuda_is_refused_at_once(tmp_path, capsys):
+    """Issue 18 item 5: a spec with "device": "cuda" on a machine without CUDA never
+    returned (the Ray task waited for a GPU forever)."""
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="asks for a GPU .*CUDA is not available"):
+        ek.sweep([{**TINY, "device": "cuda"}], tmp_path / "cuda")
+    path = tmp_path / "cuda.json"
+    path.write_text(json.dumps([{**TINY, "device": "cuda"}]))
+    assert cli_main(["sweep", str(path), "--out", str(tmp_path / "cuda")]) == 2
+    assert "CUDA is not available" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 10
+
+
 # ------------------------------------------------------------------------ on Ray
 def test_sweep_equals_runs_one_by_one(finished, one_thread):
     root, df = finished

@@ -304,3 +304,18 @@ def test_check_tile_input_errors_are_one_line():
         ek.check_tile(m, "442", V + 1e-3j)
     with pytest.raises(ValueError, match="V: expected real positions"):
         ek.check_tile(m, "442", torch.as_tensor(V + 0j))
+
+
+def test_a_tile_with_collapsed_triangles_is_judged_not_raised():
+    """Found by the stress benchmark: saturated +-30 fields on 2*22 at resolution 18 collapse
+    triangles to single points; the window's centre came out 0/0 and check_tile raised.
+    It reports such a tile invalid (below the float64 bound) and measures it."""
+    g = ek.get_group("2*22")
+    m = ek.make_mesh(g, 18)
+    emb = ek.OrbifoldTutte(m, g)
+    X = m.vertices
+    d = X[m.edges[:, 1]] - X[m.edges[:, 0]]
+    for a in np.linspace(3.2, 4.7, 6):
+        theta = torch.as_tensor(np.where(d @ [np.cos(a), np.sin(a)] > 0, 30.0, -30.0))
+        r = ek.check_tile(m, g, emb(theta).detach())
+        assert not r.ok and r.min_area_ratio < MIN_AREA_RATIO and r.measured, str(r)

@@ -55,16 +55,33 @@ SPEC_KEYS = ("base", "grid", "configs")
 
 
 # ------------------------------------------------------------------------------ specs
+#: Guidance kinds a sweep can build in its workers (from the config alone).
+GUIDANCE_KINDS = ("image", "composite", "sds")
+
+
 def _config(item, where: str) -> OptimizeConfig:
     if isinstance(item, OptimizeConfig):
-        return item
-    if isinstance(item, dict):
+        cfg = item
+    elif isinstance(item, dict):
         try:
-            return OptimizeConfig.from_dict(item)
+            cfg = OptimizeConfig.from_dict(item)
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: {err}") from None
-    raise TypeError(f"{where}: expected an OptimizeConfig or a dict of its fields, got "
-                    f"{type(item).__name__}")
+    else:
+        raise TypeError(f"{where}: expected an OptimizeConfig or a dict of its fields, got "
+                        f"{type(item).__name__}")
+    kind = cfg.guidance.get("kind")
+    if kind not in GUIDANCE_KINDS:  # caught here, not inside the run
+        raise ValueError(f"{where}: guidance kind: expected one of {list(GUIDANCE_KINDS)}, "
+                         f"got {kind!r}")
+    return cfg
+
+
+def _kind(x) -> str:
+    """What ``x`` is, for a message that must not quote a file's contents."""
+    if isinstance(x, (list, tuple, dict)):
+        return f"a {type(x).__name__} of {len(x)}"
+    return f"a {type(x).__name__}"
 
 
 def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
@@ -81,12 +98,22 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
     """
     if isinstance(spec, (str, os.PathLike)):
         path = Path(spec)
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(f"sweep spec: no such file {str(path)!r}")
+        if not path.is_file():
+            raise ValueError(f"sweep spec: expected a JSON file, got {str(path)!r}, which is "
+                             f"{'a folder' if path.is_dir() else 'not a regular file'}")
         try:
-            spec = json.loads(path.read_text())
+            spec = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ValueError(f"sweep spec {str(path)!r}: expected a JSON text file, got "
+                             "bytes that are not UTF-8") from None
         except json.JSONDecodeError as err:
-            raise ValueError(f"sweep spec {str(path)!r} is not valid JSON: {err}") from None
+            raise ValueError(f"sweep spec {str(path)!r} is not valid JSON: {err.msg} (line "
+                             f"{err.lineno}, column {err.colno})") from None
+        except RecursionError:
+            raise ValueError(f"sweep spec {str(path)!r}: expected a JSON list or object, got "
+                             "one nested too deeply to read") from None
     if isinstance(spec, OptimizeConfig):
         spec = [spec]
     if isinstance(spec, (list, tuple)):
@@ -102,13 +129,15 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
     if isinstance(base, OptimizeConfig):
         base = base.to_dict()
     if not isinstance(base, dict):
-        raise ValueError(f"sweep spec: 'base' must be a dict of config fields, got {base!r}")
+        raise ValueError(f"sweep spec: 'base' must be a dict of config fields, got "
+                         f"{_kind(base)}")
     configs = spec.get("configs", [{}])
     if not isinstance(configs, (list, tuple)) or not configs:
-        raise ValueError(f"sweep spec: 'configs' must be a non-empty list, got {configs!r}")
+        raise ValueError(f"sweep spec: 'configs' must be a non-empty list, got "
+                         f"{_kind(configs)}")
     grid = spec.get("grid", {})
     if not isinstance(grid, dict):
-        raise ValueError(f"sweep spec: 'grid' must be a dict of axes, got {grid!r}")
+        raise ValueError(f"sweep spec: 'grid' must be a dict of axes, got {_kind(grid)}")
     fields = {f.name for f in dataclasses.fields(OptimizeConfig)}
     axes = []
     for key, values in grid.items():
@@ -119,7 +148,7 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
             bad = [k for k, v in values.items() if not isinstance(v, dict)]
             if bad or not values:
                 raise ValueError(f"sweep spec: named-variant axis {key!r} must map labels to "
-                                 f"dicts of config fields, got {values!r}")
+                                 f"dicts of config fields, got {_kind(values)}")
             axes.append([({key: label}, change) for label, change in values.items()])
         elif isinstance(values, (list, tuple)) and values:
             if key not in fields:
@@ -129,12 +158,12 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
             axes.append([({}, {key: v}) for v in values])
         else:
             raise ValueError(f"sweep spec: grid axis {key!r} must be a non-empty list (or a "
-                             f"dict of named variants), got {values!r}")
+                             f"dict of named variants), got {_kind(values)}")
     out = []
     for j, item in enumerate(configs):
         item = item.to_dict() if isinstance(item, OptimizeConfig) else item
         if not isinstance(item, dict):
-            raise ValueError(f"sweep spec: configs[{j}] must be a dict, got {item!r}")
+            raise ValueError(f"sweep spec: configs[{j}] must be a dict, got {_kind(item)}")
         for combo in itertools.product(*axes):
             labels, fields_ = {}, {**base, **item}
             for lab, change in combo:
@@ -260,6 +289,14 @@ def _has_cuda() -> bool:
     return torch.cuda.is_available()
 
 
+def _ray_joined() -> bool:
+    try:
+        import ray
+    except ImportError:
+        return False
+    return ray.is_initialized()
+
+
 def _resources(config: OptimizeConfig, resources) -> dict:
     if callable(resources):
         res = resources(config)
@@ -371,8 +408,14 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
             raise ValueError(f"sweep: configs {seen[n]} and {i} are the same run ({n}); "
                              "give each run a different field (e.g. seed)")
         seen[n] = i
-    for _, cfg in runs:
-        _resources(cfg, resources)  # fail before anything runs
+    for i, (_, cfg) in enumerate(runs):
+        res = _resources(cfg, resources)  # fail before anything runs
+        if res.get("num_gpus", 0) and address is None and not _ray_joined() and \
+                not _has_cuda():
+            # a new local Ray would wait for a GPU forever
+            raise ValueError(f"sweep: run {i} asks for a GPU (device {cfg.device!r}), but "
+                             "CUDA is not available on this machine; use device 'cpu' or "
+                             "'auto', or give address= of a Ray cluster with GPUs")
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     state = _State(root, [(lab, cfg, n) for (lab, cfg), n in zip(runs, names)])
@@ -492,6 +535,13 @@ def _run_ray(todo, runs, names, root, state, record, address, workers, resources
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     pending: dict = {}
     try:
+        gpus = float(ray.cluster_resources().get("GPU", 0))
+        for i in todo:
+            need = float(_resources(runs[i][1], resources).get("num_gpus", 0))
+            if need > gpus:  # the task would wait for a GPU forever
+                raise ValueError(f"sweep: run {i} asks for {need:g} GPU(s) (device "
+                                 f"{runs[i][1].device!r}), but the Ray cluster has {gpus:g}; "
+                                 "use device 'cpu' or 'auto', or a cluster with GPUs")
         task = ray.remote(_execute)
         queue = list(todo)
         limit = workers or len(queue)

@@ -44,8 +44,9 @@ from ..io.atomic import atomic_torch_save, atomic_write_text
 from ..io.runfolder import (
     RunExistsError,
     RunFolderError,
-    RunLock,
+    claim_run_dir,
     config_json,
+    holds_run,
     load_pt,
     mark_complete,
     mark_incomplete,
@@ -760,15 +761,16 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
     that escherkit did not write is refused, never overwritten (even with
     ``overwrite=True``).
     """
-    opt = TileOptimizer(config, guidance)
     if out_dir is None:
+        opt = TileOptimizer(config, guidance)
         _run_steps(opt, None, callback, progress, preview_every)
     else:
         run_dir = Path(out_dir)
-        if run_dir.exists() and not run_dir.is_dir():
-            raise NotADirectoryError(f"out_dir: expected a folder, got the file {run_dir}")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        with RunLock(run_dir):
+        # the folder is taken and judged before any work (building the guidance can take
+        # a minute); a run refused or stopped before it wrote anything leaves no folder
+        with claim_run_dir(run_dir):
+            _check_run_dir(run_dir, resume, overwrite)
+            opt = TileOptimizer(config, guidance)
             _prepare_run_dir(opt, run_dir, resume, overwrite)
             _run_steps(opt, run_dir, callback, progress, preview_every)
             atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
@@ -794,14 +796,38 @@ def load_checkpoint(path) -> dict:
     return state
 
 
-def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite: bool):
-    """Resume from, or start afresh in, ``run_dir`` (held under its lock)."""
-    config = opt.config
-    ckpt = run_dir / CHECKPOINT
+def _check_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse ``run_dir`` (held under its lock) before any work: a ``config.json`` that
+    escherkit did not write; resuming without a checkpoint; a new run where one is
+    (finished, half-saved or stopped: :func:`~escherkit.io.runfolder.holds_run`) unless
+    ``overwrite``."""
     read_config_dict(run_dir, legacy_config)  # refuses a config.json that escherkit did not write
+    ckpt = run_dir / CHECKPOINT
     if resume:
         if not ckpt.exists():
-            raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}")
+            finished = " (it holds a finished run without one)" if holds_run(run_dir) else ""
+            raise FileNotFoundError(f"cannot resume: no {CHECKPOINT} in {run_dir}{finished}")
+    elif holds_run(run_dir) and not overwrite:
+        if ckpt.exists():
+            raise RunExistsError(
+                f"{run_dir} holds a run already; pass resume=True to continue it, "
+                "overwrite=True to start afresh, or choose another out_dir",
+                cli_message=f"{run_dir} holds a run already; add --resume to continue it, "
+                            "--overwrite to start afresh, or choose another --out")
+        raise RunExistsError(
+            f"{run_dir} holds a run already; pass overwrite=True to replace it, or choose "
+            "another out_dir",
+            cli_message=f"{run_dir} holds a run already; add --overwrite to replace it, or "
+                        "choose another --out")
+
+
+def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite: bool):
+    """Resume from, or start afresh in, ``run_dir`` (held under its lock, checked by
+    :func:`_check_run_dir`)."""
+    config = opt.config
+    ckpt = run_dir / CHECKPOINT
+    _check_run_dir(run_dir, resume, overwrite)
+    if resume:
         state = load_checkpoint(ckpt)
         try:
             saved = OptimizeConfig.from_dict(state["config"], check_files=False)
@@ -822,12 +848,6 @@ def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite:
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as exc:
             raise RunFolderError(f"checkpoint {ckpt} does not fit this run "
                                  f"({type(exc).__name__}: {str(exc)[:200]})") from None
-    elif ckpt.exists() and not overwrite:
-        raise RunExistsError(
-            f"{run_dir} holds a run already; pass resume=True to continue it, overwrite=True "
-            "to start afresh, or choose another out_dir",
-            cli_message=f"{run_dir} holds a run already; add --resume to continue it, "
-                        "--overwrite to start afresh, or choose another --out")
     mark_incomplete(run_dir, f"run in progress (started at step {opt.step_count})")
     atomic_write_text(run_dir / "config.json", config_json(config.to_dict()))
 

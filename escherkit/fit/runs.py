@@ -82,6 +82,22 @@ class Run:
         return check_tile(self.mesh, self.group, self.V)
 
 
+def _check_tensor(params: dict, key: str, path) -> None:
+    """``params[key]`` (when there) is a real, finite tensor: weights_only loading also lets
+    lists, dicts and strings through, which must be refused with a message, not an
+    AttributeError deep in the loader."""
+    if key not in params:
+        return
+    x = params[key]
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{path}: expected {key!r} to be a tensor, got a "
+                         f"{type(x).__name__}")
+    if not (x.dtype.is_floating_point and torch.isfinite(x).all()):
+        raise ValueError(f"{path}: expected {key!r} to be a finite real tensor, got "
+                         f"{x.dtype}" + ("" if not x.dtype.is_floating_point else
+                                         " with NaN or inf entries"))
+
+
 def read_obj_vertices(path) -> tuple[np.ndarray, np.ndarray]:
     """``(V, F)`` of an OBJ written by :func:`escherkit.pictures.export.save_obj`: (n, 2) float64
     positions (x, y) and (m, 3) int64 faces (0-based, vertex indices only)."""
@@ -94,8 +110,8 @@ def read_obj_vertices(path) -> tuple[np.ndarray, np.ndarray]:
             elif parts and parts[0] == "f":
                 F.append([int(p.split("/")[0]) - 1 for p in parts[1:4]])
         except (ValueError, IndexError):
-            raise ValueError(f"{path}: line {k + 1} is not an OBJ vertex or face: "
-                             f"{ln[:60]!r}") from None
+            raise ValueError(f"{path}: line {k + 1}: expected an OBJ vertex ('v x y z') "
+                             "or face ('f i j k')") from None
     return np.array(V, dtype=np.float64).reshape(-1, 2), np.array(F, dtype=np.int64)
 
 
@@ -150,7 +166,9 @@ def load_run(run_dir) -> Run:
     for key in ("theta", "phi", "texture_logits"):
         if key not in params:
             raise ValueError(f"{run_dir / 'params.pt'}: expected a tensor {key!r}, got keys "
-                             f"{sorted(params)}")
+                             f"{sorted(map(str, params))}")
+    for key in ("theta", "phi", "texture_logits", "lattice", "potential"):
+        _check_tensor(params, key, run_dir / "params.pt")
 
     base = get_group(config.group)
     mesh = make_mesh(base, config.mesh_resolution)
@@ -203,6 +221,7 @@ def read_history(path) -> list[dict]:
         for row in csv.DictReader(f):
             try:
                 rows.append({k: float(v) for k, v in row.items() if v not in ("", None)})
-            except (TypeError, ValueError) as err:
-                raise ValueError(f"{path}: expected numbers in every column ({err})") from None
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: line {len(rows) + 2}: expected numbers in every "
+                                 "column") from None
         return rows

@@ -504,6 +504,23 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     if own and fields["extent_ratio"] > MAX_EXTENT_RATIO:
         return TileReport(flipped, residual, float("inf"), float("inf"), simple, 0, **fields,
                           note="beyond the extent bound: no copies gathered")
+    try:
+        overlap, gap, n, scale, note = _measure(mesh, group, V, P, c, maps)
+    except (shapely.errors.GEOSException, ValueError, FloatingPointError,
+            np.linalg.LinAlgError) as err:
+        # the measure is a cross-check: a tile it cannot make is judged without it
+        overlap = gap = float("nan")
+        n, scale = 0, 1.0
+        note = (f"overlap and gap not measured ({type(err).__name__}: "
+                f"{str(err)[:120]})")
+    return TileReport(flipped, residual, overlap, gap, simple, n, **fields, window=scale,
+                      note=note)
+
+
+def _measure(mesh, group, V, P, c, maps):
+    """``(overlap, gap, n_copies, window, note)`` of the tiling's copies (``maps``, or the
+    group's own when None) over a window around the tile (see :func:`check_tile`)."""
+    own = maps is None
     # the tiling's image under B (about the centroid): copies h -> B h B^-1
     B = _whitening(P)
     Bi = np.linalg.inv(B)
@@ -522,8 +539,13 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     # the tile, where its copies are fewest around it when the window must shrink)
     T = (V - c)[mesh.faces] @ B.T
     edge = np.linalg.norm(T[:, [1, 2, 0]] - T[:, [2, 0, 1]], axis=2)   # opposite each corner
-    k = int(np.argmax(np.abs(areas) / np.maximum(edge.sum(axis=1), 1e-300)))
-    centre = (edge[k] @ T[k]) / edge[k].sum()
+    u, w = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]
+    inradius = np.zeros(len(T))
+    per = edge.sum(axis=1)
+    fine = per > 0
+    inradius[fine] = np.abs(u[fine, 0] * w[fine, 1] - u[fine, 1] * w[fine, 0]) / per[fine]
+    k = int(np.argmax(inradius))
+    centre = (edge[k] @ T[k]) / per[k] if per[k] > 0 else np.zeros(2)
     scale, copies = 1.0, np.zeros((0,) + Pb.shape)
     for halvings in range(60):
         last = halvings == 59
@@ -551,15 +573,10 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     note = "" if scale == 1.0 else (
         f"overlap and gap measured on a window {scale:.2g} of a cell's side (at most "
         f"{MAX_CHECK_COPIES} copies and {MAX_CHECK_PAIRS} pairs)")
-    try:
-        overlap, gap = tiling_overlap_gap(list(copies), (lo[0], lo[1], hi[0], hi[1]))
-        overlap, gap = max(overlap, 0.0), max(gap, 0.0)
-    except shapely.errors.GEOSException as err:
-        overlap = gap = float("nan")
-        note = "; ".join(x for x in (note, f"overlap and gap not measured (the polygon "
-                                     f"library failed: {str(err)[:120]})") if x)
-    return TileReport(flipped, residual, overlap, gap, simple, len(copies), **fields,
-                      window=scale, note=note)
+    overlap, gap = tiling_overlap_gap(list(copies), (lo[0], lo[1], hi[0], hi[1]))
+    overlap, gap = max(overlap, 0.0), max(gap, 0.0)
+    return overlap, gap, len(copies), scale, note
+
 
 
 def _gauge_fixed(system, V: np.ndarray) -> np.ndarray:
