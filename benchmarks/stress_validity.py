@@ -175,7 +175,7 @@ def main(argv=None):
     k0, n_shards = (int(x) for x in args.shard.split("/"))
     settings = settings[k0::n_shards]
     rows = {k: dict(trials=0, ek_valid=0, exact_valid=0, false_pass=0, false_alarm=0,
-                    beyond_bounds=0, not_judged=0) for k in KINDS}
+                    beyond_bounds=0, not_judged=0, raised=0) for k in KINDS}
     times, firsts = [], {}
     t0 = time.perf_counter()
     for si, (name, res) in enumerate(settings):
@@ -189,10 +189,15 @@ def main(argv=None):
                 kind = "random"  # (a directed Laplacian has no potential)
             group, V, _ = make_tile(kind, mesh, g, emb, rng)
             t1 = time.perf_counter()
-            r = ek.check_tile(mesh, group, V)
-            times.append(time.perf_counter() - t1)
             row = rows[kind]
             row["trials"] += 1
+            try:
+                r = ek.check_tile(mesh, group, V)
+            except Exception as err:  # check_tile must judge every tile, never raise
+                row["raised"] += 1
+                firsts.setdefault("raised", (name, res, kind, repr(err)))
+                continue
+            times.append(time.perf_counter() - t1)
             row["ek_valid"] += r.ok
             beyond = r.min_area_ratio < MIN_AREA_RATIO or r.extent_ratio > MAX_EXTENT_RATIO
             exact = None if r.extent_ratio > MAX_EXTENT_RATIO else exact_check(
@@ -220,19 +225,22 @@ def main(argv=None):
             done = sum(x["trials"] for x in rows.values())
             print(f"  {name} res {res}: {done} tiles, false passes "
                   f"{sum(x['false_pass'] for x in rows.values())}, false alarms "
-                  f"{sum(x['false_alarm'] for x in rows.values())}", flush=True)
+                  f"{sum(x['false_alarm'] for x in rows.values())}, raised "
+                  f"{sum(x['raised'] for x in rows.values())}", flush=True)
     dt = time.perf_counter() - t0
     total = {key: sum(x[key] for x in rows.values()) for key in rows["random"]}
     print(f"{total['trials']} tiles, {len(names)} variants, resolutions {resolutions}: "
-          f"{total['false_pass']} false passes, {total['false_alarm']} false alarms")
+          f"{total['false_pass']} false passes, {total['false_alarm']} false alarms, "
+          f"{total['raised']} raised")
     print(f"  {'kind':16s} {'tiles':>6s} {'valid':>6s} {'exact':>6s} {'f.pass':>6s} "
-          f"{'f.alarm':>7s} {'bounds':>6s} {'unjudged':>8s}")
+          f"{'f.alarm':>7s} {'bounds':>6s} {'unjudged':>8s} {'raised':>6s}")
     for kind, x in rows.items():
         print(f"  {kind:16s} {x['trials']:6d} {x['ek_valid']:6d} {x['exact_valid']:6d} "
               f"{x['false_pass']:6d} {x['false_alarm']:7d} {x['beyond_bounds']:6d} "
-              f"{x['not_judged']:8d}")
+              f"{x['not_judged']:8d} {x['raised']:6d}")
     print("  (valid: check_tile; exact: the independent check; bounds: beyond the float64 "
-          "bounds, refused by design; unjudged: too many copies for the exact check)")
+          "bounds, refused by design; unjudged: too many copies for the exact check; "
+          "raised: check_tile raised instead of judging)")
     times = np.array(times)
     print(f"  check_tile {1e3 * times.mean():.1f} ms per tile (worst {times.max():.2f} s); "
           f"{dt:.0f} s in all (solves and the exact check included)")
