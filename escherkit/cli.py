@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .experiments.sweep import RESULTS, sweep
@@ -14,7 +17,7 @@ from .fit.outline import load_outline, picture_outline
 from .fit.runs import load_run
 from .groups import get_group, group_names
 from .guidance.image_target import load_picture
-from .io.runfolder import refuse_existing_run
+from .io.runfolder import claim_run_dir, refuse_existing_run
 from .pictures.export import save_png
 from .pictures.tiling import COLOURINGS, tiling_image
 
@@ -192,8 +195,47 @@ def _error(err: BaseException) -> int:
 BAD_INPUT = (ValueError, OSError, ImportError)
 
 
+def _check_args(args) -> None:
+    """Checks of options that no config object makes, before any work (ValueError)."""
+    steps = getattr(args, "texture_steps", None)
+    if steps is not None and steps < 0:
+        raise ValueError(f"--texture-steps: expected a number of steps >= 0, got {steps}")
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (a kill, a scheduler's stop) is handled as Ctrl-C: the run stops the way
+    it does on Ctrl-C (a checkpoint, the lock released, no empty folder left), through the
+    SIGINT handler of the moment (which holds it back during an optimiser update)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        current = signal.getsignal(signal.SIGINT)
+        if callable(current):
+            current(signal.SIGINT, frame)
+        else:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        _check_args(args)
+    except ValueError as err:
+        return _error(err)
+    with _terminate_as_interrupt():
+        return _main(args)
+
+
+def _main(args) -> int:
     if args.command == "groups":
 
         for name in group_names():
@@ -239,7 +281,7 @@ def main(argv=None) -> int:
                                                      "target": args.target}).device)
             except BAD_INPUT as err:
                 return _error(err)
-            return _escherize(args)
+            return _escherize_claimed(args)
         if args.group == "auto" or args.groups:
             print("error: --method render fits one group; give --group NAME",
                   file=sys.stderr)
@@ -264,6 +306,19 @@ def main(argv=None) -> int:
     return 0
 
 
+def _escherize_claimed(args) -> int:
+    """:func:`_escherize` with ``--out`` locked first (a busy folder is refused before the
+    fit, in a moment) and created only for the run: a refused, failed or stopped run leaves
+    no empty folder and no lock."""
+    try:
+        with claim_run_dir(args.out) as lock, lock.lent():
+            return _escherize(args)
+    except BAD_INPUT as err:
+        return _error(err)
+    except KeyboardInterrupt:
+        return 130
+
+
 def _escherize(args) -> int:
     import time
     import warnings
@@ -283,11 +338,16 @@ def _escherize(args) -> int:
         picture = None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            if is_picture(args.target):  # read once: its outline, then its texture
-                picture = load_picture(args.target)
-                target = picture_outline(picture)
-            else:
-                target = load_outline(args.target)
+            try:
+                if is_picture(args.target):  # read once: its outline, then its texture
+                    picture = load_picture(args.target)
+                    target = picture_outline(picture)
+                else:
+                    target = load_outline(args.target)
+            except (OverflowError, FloatingPointError) as err:  # e.g. 1e300 coordinates
+                raise ValueError(f"--target: expected an outline of coordinates float64 "
+                                 f"can square (below about 1e150), got {args.target} "
+                                 f"({type(err).__name__})") from None
         notes = [str(w.message) for w in caught] + list(getattr(picture, "notes", ()))
         for note in notes:
             print(f"warning: {note}", file=sys.stderr)
