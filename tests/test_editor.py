@@ -135,7 +135,7 @@ def test_a_run_folder_of_another_format_is_refused_with_the_reason(tmp_path):
     (tmp_path / "foreign" / "config.json").write_text(json.dumps({"model": "resnet"}))
     with pytest.raises(RunFolderError, match="not written by escherkit"):
         e.load(tmp_path / "foreign")
-    with pytest.raises(FileNotFoundError, match="not a finished run"):
+    with pytest.raises(FileNotFoundError, match="expected a finished run folder"):
         e.load(tmp_path)
     (tmp_path / "v2").mkdir()
     (tmp_path / "v2" / "config.json").write_text(json.dumps({"format": "escherkit-run/2"}))

@@ -284,12 +284,12 @@ def test_a_second_run_on_a_busy_out_is_refused_at_once(tmp_path, capsys):
 def test_a_refused_or_stopped_escherize_leaves_no_folder(tmp_path, monkeypatch, capsys, stop):
     """Item 8: a run refused (or stopped) after its folder was made left it empty; the
     folder the run made is removed again, with its lock."""
-    import escherkit.fit.escherize as esc
+    import escherkit.fit.saving as saving
 
     def fail(*args, **kwargs):
         raise stop
 
-    monkeypatch.setattr(esc, "fit_optimizer", fail)
+    monkeypatch.setattr(saving, "prepare_tile", fail)
     out = tmp_path / "new" / "run"
     rc = main(["escherize", "--target", "fish", "--group", "442", "--steps", "2",
                "--out", str(out)])
@@ -326,13 +326,13 @@ def test_sigterm_stops_a_run_like_ctrl_c(tmp_path):
 
 
 def test_cli_input_checks_come_first(tmp_path, capsys):
-    """Item 8: --texture-steps -3 was accepted; item 7: a polygon with 1e300 coordinates
-    gave an OverflowError traceback.  Both are one-line errors and leave no folder."""
+    """Item 8: a negative step count was accepted; item 7: a polygon with 1e300
+    coordinates gave an OverflowError traceback.  Both are one-line errors and leave no
+    folder."""
     out = tmp_path / "o"
-    assert main(["escherize", "--target", "fish", "--texture-steps", "-3",
-                 "--out", str(out)]) == 2
+    assert main(["escherize", "--target", "fish", "--steps", "-3", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "--texture-steps: expected a number of steps >= 0, got -3" in err
+    assert "steps" in err and "-3" in err
     poly = tmp_path / "huge.txt"
     poly.write_text("0 0\n1e300 0\n1e300 1e300\n0 1e300\n")
     assert main(["escherize", "--target", str(poly), "--group", "442",

@@ -49,7 +49,7 @@ from ..io.runfolder import RunLock, read_config_dict, refuse_existing_run
 from ..tile.bounds import MAX_EXTENT_RATIO, extent_ratio, min_area_ratio
 from ..tile.checks import check_tile
 from ..tile.embedding import (
-    SMOOTH_ABS,
+    smooth_abs_width,
     OrbifoldTutte,
     circulation_matrix,
     weight_range_bounds,
@@ -445,7 +445,8 @@ class TileShaper:
             return Jt
         C = self._circulation
         c = C @ potential
-        dc = c / np.sqrt(c * c + SMOOTH_ABS ** 2) + 1.0
+        d = smooth_abs_width(self.weight_range)
+        dc = c / np.sqrt(c * c + d * d) + 1.0
         Jp = (C.T @ (Jw * dc).T).T          # d w_e / d phi_f = dc_e C[e, f]
         return np.concatenate([Jt, Jp], axis=1)
 
