@@ -45,7 +45,13 @@ from ..tile.embedding import OrbifoldTutte
 from ..tile.inverse import tile_parameters
 from ..tile.quality import clean_interior, colour_error, fit_map, mesh_quality
 from .optimize import OptimizeConfig, OptimizeResult, legacy_config, write_run
-from .outline import PICTURE_SUFFIXES, picture_outline, procrustes_align, resample_closed
+from .outline import (
+    PICTURE_SUFFIXES,
+    canonical_start,
+    picture_outline,
+    procrustes_align,
+    resample_closed,
+)
 
 __all__ = ["SavedTile", "carry_picture", "is_picture", "prepare_tile", "save_fit"]
 
@@ -98,7 +104,7 @@ def _boundary_goals(P: np.ndarray, outline: np.ndarray, align: dict, n: int) -> 
     f = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
     R = _rotation(align["rotation"]) * align["scale"]
     TP = P @ R.T + align["translation"]
-    Wd = resample_closed(outline, 2048)
+    Wd = resample_closed(canonical_start(outline), 2048)  # where procrustes starts it
 
     def cost(phase):
         return float(((TP - _outline_at(Wd, f - phase)) ** 2).sum())
