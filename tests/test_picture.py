@@ -120,7 +120,9 @@ def test_a_grey_picture_stays_grey_and_a_white_background_is_read():
 
 @pytest.mark.parametrize("target,group", [("fish", "442"), ("lizard", "2222")])
 def test_the_saved_mesh_is_cleaner_than_the_fit_and_stays_valid(target, group):
-    fit = fit_group(load_outline(target), group, FitConfig(mesh_resolution=9, **TINY))
+    # the fit's default steps (a tiny fit leaves the tile farther from the picture, and the
+    # bars are stated for the tiles escherize saves)
+    fit = fit_group(load_outline(target), group, FitConfig(mesh_resolution=9))
     before = mesh_quality(fit.mesh, fit.tile)
     saved = prepare_tile(fit, load_picture(target))
     q = saved.quality
