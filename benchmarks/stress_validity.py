@@ -16,8 +16,8 @@ Every group variant, resolutions 3-30, five kinds of tile:
 Each tile is judged by ``check_tile`` and by an independent exact check that uses none of
 check_tile's machinery: every triangle positive by an exact orientation test (a float
 filter with Shewchuk's error bound, exact rationals where it cannot decide), the outline a
-simple polygon of the mesh's area, and the tile's copies over a lattice cell - as many
-rings of cells as cover it - clipped to it and unioned (GEOS snap-rounding overlay):
+simple polygon of the mesh's area, and the tile's copies over a lattice cell - every lattice
+shift that can bring a copy over it - clipped to it and unioned (GEOS snap-rounding overlay):
 overlap = sum of areas - union, gap = cell - union, both below 1e-8 of the cell.
 
 Reported per kind: trials, valid by each, **false passes** (check_tile valid, exact
@@ -89,17 +89,30 @@ def exact_check(mesh, group, V: np.ndarray, max_copies: int):
                                    - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])))
     if not poly.is_valid or abs(poly.area - mesh_area) > 1e-9 * max(1.0, mesh_area):
         return False, np.nan, np.nan
-    # the window: a lattice cell's bounding box around the tile; the rings: enough that
-    # every copy whose bounding box meets it is among them
+    # the window: a lattice cell's bounding box around the tile; the copies: each copy in
+    # a cell shifted by every lattice vector i l1 + j l2 whose shifted bounding box can
+    # meet it (the box of (i, j) that the corners of the shift box map to)
     L = group.lattice
     centre = V.mean(axis=0)
     half = 0.5 * np.abs(L).sum(axis=0)
     lo, hi = centre - half, centre + half
-    reach = np.ptp(P, axis=0) + 2 * half + np.abs(L).sum(axis=0)
-    rings = int(np.ceil(np.abs(np.linalg.solve(L.T, np.diag(reach))).sum(axis=1).max())) + 1
-    if group.copies_per_cell * (2 * rings + 1) ** 2 > max_copies:
-        return None
-    maps = tile_copies(group, V, rings=rings)
+    cells = tile_copies(group, V, rings=0)
+    blocks = []
+    for g in cells:
+        q = P @ g[:, :2].T + g[:, 2]
+        smin, smax = lo - q.max(axis=0), hi - q.min(axis=0)
+        corners = np.array([[x, y] for x in (smin[0], smax[0]) for y in (smin[1], smax[1])])
+        ij = np.linalg.solve(L.T, corners.T).T
+        i0, j0 = np.floor(ij.min(axis=0)).astype(int) - 1
+        i1, j1 = np.ceil(ij.max(axis=0)).astype(int) + 1
+        count = (i1 - i0 + 1) * (j1 - j0 + 1)
+        if sum(len(b) for b in blocks) + count > max_copies:
+            return None
+        ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+        h = np.repeat(g[None], count, axis=0)
+        h[:, :, 2] += np.stack([ii.ravel(), jj.ravel()], axis=1) @ L
+        blocks.append(h)
+    maps = np.concatenate(blocks)
     Q = np.matmul(P[None], maps[:, :, :2].transpose(0, 2, 1)) + maps[:, None, :, 2]
     near = (Q.max(axis=1) >= lo).all(axis=1) & (Q.min(axis=1) <= hi).all(axis=1)
     W = shapely.box(*lo, *hi)
@@ -163,7 +176,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="a line per group and resolution")
     ap.add_argument("--max-resolution", type=int, default=30)
-    ap.add_argument("--max-copies", type=int, default=4000,
+    ap.add_argument("--max-copies", type=int, default=20_000,
                     help="most copies the exact check unions (more: not judged)")
     ap.add_argument("--shard", default="0/1", help="k/n: run every n-th setting from the k-th "
                     "(to spread the trials over processes; the totals add up)")
@@ -205,8 +218,6 @@ def main(argv=None):
             if exact is None:
                 row["not_judged"] += 1
                 row["beyond_bounds"] += beyond
-                if r.ok:  # cannot happen: a valid tile is within the bounds
-                    firsts.setdefault("unjudged pass", (name, res, kind, str(r)))
                 continue
             valid = exact[0]
             row["exact_valid"] += valid
