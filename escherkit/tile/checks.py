@@ -578,7 +578,6 @@ def _measure(mesh, group, V, P, c, maps):
     return overlap, gap, len(copies), scale, note
 
 
-
 def _gauge_fixed(system, V: np.ndarray) -> np.ndarray:
     """``V`` moved along the gauge directions (translations that commute with the group)
     so that the pinned vertex is where the system pins it: such a translation keeps every
