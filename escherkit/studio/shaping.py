@@ -49,9 +49,9 @@ from ..io.runfolder import RunLock, read_config_dict, refuse_existing_run
 from ..tile.bounds import MAX_EXTENT_RATIO, extent_ratio, min_area_ratio
 from ..tile.checks import check_tile
 from ..tile.embedding import (
-    smooth_abs_width,
     OrbifoldTutte,
     circulation_matrix,
+    smooth_abs_width,
     weight_range_bounds,
 )
 from ..tile.mesh import MAX_RESOLUTION, make_mesh
