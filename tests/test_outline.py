@@ -222,3 +222,19 @@ def test_batched_resampling_and_numpy_gradient_agree_with_the_torch_loss():
         loss.backward()
         assert d == pytest.approx(float(loss.detach()), abs=1e-14)
         np.testing.assert_allclose(g, Pt.grad.numpy(), atol=1e-12)
+
+
+def test_a_text_target_is_refused_without_quoting_its_contents(tmp_path):
+    """A link or a file of other text: the message names the file, never its text; a
+    polygon of 1e300 coordinates is one line, not an OverflowError."""
+    from escherkit.fit.outline import load_outline
+
+    secret = tmp_path / "passwd.txt"
+    secret.write_text("root:x:0:0:do-not-print-me\n")
+    with pytest.raises(ValueError) as err:
+        load_outline(secret)
+    assert str(secret) in str(err.value) and "do-not-print-me" not in str(err.value)
+    huge = tmp_path / "huge.txt"
+    huge.write_text("0 0\n1e300 0\n1e300 1e300\n0 1e300\n")
+    with pytest.raises(ValueError, match="float64 can square"):
+        load_outline(huge)

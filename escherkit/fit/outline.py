@@ -435,10 +435,17 @@ def _svg_outline(path: Path, samples_per_segment: int = 16) -> np.ndarray:
 def _text_outline(path: Path) -> np.ndarray:
     try:
         P = np.loadtxt(path, ndmin=2, comments="#", delimiter=None)
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError) as err:  # the file's text is not quoted back (it may be
+        # anything a link points to); only the kind of failure is named
         raise ValueError(f"{path}: expected a polygon text file, one 'x y' pair per line, "
-                         f"could not read it ({err})") from err
-    return as_outline(P, str(path), check_simple=True)
+                         f"got text that is not numbers in two columns "
+                         f"({type(err).__name__})") from None
+    with np.errstate(over="raise"):
+        try:
+            return as_outline(P, str(path), check_simple=True)
+        except FloatingPointError:
+            raise ValueError(f"{path}: expected coordinates float64 can square (below about "
+                             "1e150), got larger ones") from None
 
 
 def load_outline(target) -> np.ndarray:
