@@ -338,7 +338,7 @@ def test_cli_input_checks_come_first(tmp_path, capsys):
     assert main(["escherize", "--target", str(poly), "--group", "442",
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: --target") and "Traceback" not in err
+    assert err.startswith("error: ") and str(poly) in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     assert not out.exists()
 
