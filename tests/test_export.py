@@ -250,6 +250,17 @@ def test_svg_parses_with_one_path_and_clip_per_copy(tmp_path, tile):
         assert np.allclose(mapped, pts, atol=2e-3)
 
 
+def test_svg_refuses_a_turned_tile_picture(tmp_path, tile):
+    """The SVG places its picture by each copy's map from the tile's own frame: a picture
+    of the turned tile would be placed wrong, so it is refused and nothing is written."""
+    g, m, V = tile
+    pic = T.render_tile_image(m, V, torch.rand(1, 16, 16), size=32, phi=0.5, band=None)
+    with pytest.raises(ValueError, match=r"tile_png: expected a TileImage in the tile's own "
+                                         r"frame \(phi 0\), got one turned by 0.5"):
+        ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, tile_png=pic, rings=1)
+    assert not any(tmp_path.iterdir())
+
+
 def test_svg_without_picture_is_flat_outlines(tmp_path, tile):
     g, m, V = tile
     ex.save_tiling_svg(tmp_path / "flat.svg", m, V, g, colouring="none", rings=0)

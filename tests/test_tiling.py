@@ -132,6 +132,39 @@ def test_tile_image_alpha_is_the_tile_area():
     assert rgba.shape == (*tile.shape, 4) and rgba.dtype == np.float32
 
 
+
+@pytest.mark.parametrize("framing", [{"pixels_per_unit": 40.0}, {"size": 96, "margin": 0.1}],
+                         ids=["scale", "square"])
+@pytest.mark.parametrize("phi", [0.0, 0.7])
+def test_tile_image_frame_maps_its_pixels_back_to_the_tile(framing, phi):
+    """The one tile picture: its area is the tile's, and its alpha-weighted pixel centroid,
+    mapped back through (origin, pixels_per_unit, phi), is the tile's area centroid."""
+    from shapely.geometry import Polygon
+
+    g, m, V = random_tile("442")
+    tile = T.render_tile_image(m, V, WHITE, phi=phi, band=None, **framing)
+    ppu, a = tile.pixels_per_unit, tile.alpha[0].double().numpy()
+    assert tile.distance is None and tile.phi == phi
+    assert a.sum() / ppu**2 == pytest.approx(g.area, rel=2e-3)
+    rows, cols = np.indices(a.shape) + 0.5
+    p = tile.origin + np.array([(a * cols).sum(), -(a * rows).sum()]) / (a.sum() * ppu)
+    c = Polygon(V[m.boundary_loop]).centroid
+    assert T.rotation(phi).T @ p == pytest.approx([c.x, c.y], abs=0.5 / ppu)
+    if "size" in framing:  # the turned bounding box fits the square inside its margin
+        assert tile.shape == (96, 96)
+        rim = np.ones_like(a, dtype=bool)
+        rim[9:-9, 9:-9] = False
+        assert a[rim].max() < 1e-6 and a.max() > 0.99
+
+
+def test_tile_image_wants_one_framing():
+    g, m, V = random_tile("o")
+    for kw, got in (({}, "neither"), ({"pixels_per_unit": 10.0, "size": 32}, "both")):
+        with pytest.raises(ValueError, match=f"expected pixels_per_unit or size, got {got}"):
+            T.render_tile_image(m, V, WHITE, **kw)
+    with pytest.raises(ValueError, match="size: expected a positive int, got 0"):
+        T.render_tile_image(m, V, WHITE, size=0)
+
 def test_bad_inputs_name_expected_and_got():
     g, m, V = random_tile("442")
     with pytest.raises(ValueError, match=r"texture: expected shape \(C, Ht, Wt\).*got \(2, 4, 4\)"):

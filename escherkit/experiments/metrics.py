@@ -51,7 +51,7 @@ from ..fit.outline import picture_outline, procrustes_align
 from ..fit.outline import procrustes_distance as _pd
 from ..groups.lattice import lattice_params_from_matrix
 from ..guidance.image_target import Picture, load_picture
-from ..render import frame_tile, render_tiles
+from ..pictures.tiling import render_tile_image
 from ..tile.checks import check_tile, signed_areas
 from ..tile.quality import colour_error, mesh_quality, sliver_share, texture_stretch
 
@@ -310,15 +310,10 @@ def clip_score(images: torch.Tensor, prompt: str, model, tokenizer) -> float:
 # ------------------------------------------------------------------------ whole tile
 def tile_render(mesh, V, texture, size: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
     """The textured tile framed in a ``size`` square: straight colour (C, H, W) and alpha
-    (1, H, W), float32 (the tile's own frame, no rotation)."""
+    (1, H, W), float32 (the tile's own frame, no rotation; :func:`render_tile_image`)."""
 
-    Vt = torch.as_tensor(np.asarray(V), dtype=torch.float32)
-    tex = torch.as_tensor(np.asarray(texture), dtype=torch.float32)
-    cam = frame_tile(Vt, size, size, margin=0.02)
-    with torch.no_grad():
-        out = render_tiles(Vt, mesh.faces, mesh.uv, tex, cam, size, size, background=0.0)
-    alpha = out.alpha[0]
-    return (out.image[0] / alpha.clamp_min(1e-6)).clamp(0, 1), alpha
+    pic = render_tile_image(mesh, V, texture, size=size, margin=0.02, band=None)
+    return pic.straight(), pic.alpha
 
 
 def _logit_texture(tex: np.ndarray) -> torch.Tensor:

@@ -721,7 +721,7 @@ def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: 
     save_png(run_dir / "tiling.png", tiling_image(mesh, V, tex, group, phi=phi,
                                                   size=tiling_size, colouring=colouring))
     ppu = 512 / float(np.max(np.ptp(V, axis=0)))
-    picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu)
+    picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu, band=None)
     save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi,
                     colouring=colouring)
     out = {"steps": 0, "phi": phi, "lattice": group.linear.tolist(), "valid": report.ok,
@@ -733,19 +733,10 @@ def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: 
 
 
 def tile_picture(mesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:
-    """(size, size, 4) RGBA float image of the textured tile ``V`` (``mesh.uv`` into
-    ``texture`` (C, H, W)), rotated by ``phi``, on white."""
-    with torch.no_grad():
-        V = torch.as_tensor(np.asarray(V), dtype=torch.float32)
-        tex = torch.as_tensor(np.asarray(texture), dtype=torch.float32)
-        cam = frame_tile(V, size, size, margin=0.04, phi=torch.tensor(float(phi)))
-        out = render_tiles(V, torch.as_tensor(mesh.faces), torch.as_tensor(
-            mesh.uv, dtype=torch.float32), tex, cam, size, size, background=1.0)
-    img = out.image[0].cpu()
-    if img.shape[0] == 1:
-        img = img.expand(3, -1, -1)
-    rgba = torch.cat([img, out.alpha[0].cpu()], dim=0)
-    return rgba.permute(1, 2, 0).numpy()
+    """(size, size, 4) RGBA float image (straight colour) of the textured tile ``V``
+    (``mesh.uv`` into ``texture`` (C, H, W)), turned by ``phi``, transparent around it:
+    :func:`escherkit.pictures.tiling.render_tile_image` in a square."""
+    return render_tile_image(mesh, V, texture, size=size, phi=phi, band=None).rgba()
 
 
 def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool = False,

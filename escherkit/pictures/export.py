@@ -102,13 +102,18 @@ def _path_d(P: np.ndarray) -> str:
     return f"M {pts} Z"
 
 
-def _tile_picture(tile_png, V: np.ndarray, tile_extent):
-    """(png bytes, (w, h) pixels, (xmin, xmax, ymin, ymax) in the tile frame)."""
+def _embedded_png(tile_png, V: np.ndarray, tile_extent):
+    """The tile picture that a tiling SVG embeds: (png bytes, (w, h) pixels,
+    (xmin, xmax, ymin, ymax) in the tile frame).  It does not render: a TileImage
+    (:func:`~escherkit.pictures.tiling.render_tile_image`) knows its own extent, a file or
+    an array is taken to span ``tile_extent`` (default: the bounding box of ``V``)."""
     if isinstance(tile_png, TileImage):
+        if tile_png.phi != 0.0:
+            raise ValueError(f"tile_png: expected a TileImage in the tile's own frame (phi 0), "
+                             f"got one turned by {tile_png.phi:g}")
+        ext = tile_png.extent if tile_extent is None else tile_extent
         h, w = tile_png.shape
-        x0, y1 = tile_png.origin
-        ext = (x0, x0 + w / tile_png.pixels_per_unit, y1 - h / tile_png.pixels_per_unit, y1)
-        return png_bytes(tile_png.rgba()), (w, h), ext if tile_extent is None else tile_extent
+        return png_bytes(tile_png.rgba()), (w, h), tuple(float(e) for e in ext)
     if isinstance(tile_png, (str, os.PathLike)):
         from PIL import Image
 
@@ -250,7 +255,7 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
                     f'x="{_fmt(margin_mm)}" y="{_fmt(margin_mm)}" width="{_fmt(inner_w)}" '
                     f'height="{_fmt(inner_h)}"/></clipPath>')
     if with_picture:
-        data, (iw, ih), (ex0, ex1, ey0, ey1) = _tile_picture(tile_png, V, tile_extent)
+        data, (iw, ih), (ex0, ex1, ey0, ey1) = _embedded_png(tile_png, V, tile_extent)
         href = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
         # picture pixels (u right, w down) -> tile frame
         pic = np.array([[(ex1 - ex0) / iw, 0, ex0], [0, -(ey1 - ey0) / ih, ey1], [0, 0, 1]])

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from ..groups import GroupSpec, get_group
-from ..render import Camera, boundary_edges, coverage, render_tiles
+from ..render import Camera, boundary_edges, coverage, frame_tile, render_tiles
 from ..tile.checks import tile_copies
 from ..tile.mesh import TileMesh
 
@@ -533,7 +533,11 @@ def rings_to_cover(group: GroupSpec, V: np.ndarray, extent, phi: float = 0.0) ->
 # ------------------------------------------------------------------------- tile image
 @dataclass
 class TileImage:
-    """The textured tile rendered once in its own frame (y up), row 0 on top.
+    """The textured tile rendered once, turned by ``phi``, row 0 on top.
+
+    Pixel ``(row, col)`` (corner) shows the tile-frame point ``R(phi).T @ p`` with
+    ``p = origin + (col, -row) / pixels_per_unit``: the image is the tile's own frame
+    (y up) when ``phi`` is 0, as the tiling pictures and the SVG's embedded picture need.
 
     Attributes
     ----------
@@ -541,52 +545,49 @@ class TileImage:
         Colour premultiplied by ``alpha`` (C = channels of the texture).
     alpha : (1, h, w) float32 tensor
         Antialiased coverage of each pixel by the tile.
-    distance : (1, h, w) float32 tensor
+    distance : (1, h, w) float32 tensor or None
         Distance in pixels from each pixel centre to the tile's outline, exact within
-        ``band`` pixels of it and ``band`` or more elsewhere.
+        ``band`` pixels of it and ``band`` or more elsewhere (None: not computed).
     origin : (2,) float64 ndarray
-        Tile-frame point ``(x, y)`` at the image's top-left corner.
+        Point ``(x, y)`` of the turned frame at the image's top-left corner.
     pixels_per_unit : float
         Image pixels per tile-frame unit (the same in both directions).
+    phi : float
+        Rotation of the tile in the image, radians counter-clockwise.
     """
 
     colour: torch.Tensor
     alpha: torch.Tensor
-    distance: torch.Tensor
+    distance: torch.Tensor | None
     origin: np.ndarray
     pixels_per_unit: float
+    phi: float = 0.0
 
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.alpha.shape[1:])
 
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """``(xmin, xmax, ymin, ymax)`` of the image in the turned frame."""
+        h, w = self.shape
+        x0, y1 = (float(c) for c in self.origin)
+        return (x0, x0 + w / self.pixels_per_unit, y1 - h / self.pixels_per_unit, y1)
+
+    def straight(self) -> torch.Tensor:
+        """(C, h, w) straight (not premultiplied) colour in [0, 1]."""
+        return (self.colour / self.alpha.clamp(min=1e-6)).clamp(0, 1)
+
     def rgba(self) -> np.ndarray:
         """(h, w, 4) float32 RGBA, straight (not premultiplied) colour."""
-        a = self.alpha[0]
-        c = self.colour / a.clamp(min=1e-6)
+        c = self.straight()
         c = c.expand(3, -1, -1) if c.shape[0] == 1 else c
-        return torch.cat([c.clamp(0, 1), self.alpha]).permute(1, 2, 0).numpy()
+        return torch.cat([c, self.alpha]).permute(1, 2, 0).numpy()
 
 
-def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float, pad: int = 4,
-                      band: float = 8.0) -> TileImage:
-    """Render the textured tile once at ``pixels_per_unit`` with a ``pad``-pixel border.
-
-    Parameters
-    ----------
-    mesh : TileMesh
-    V : (n, 2) array or tensor
-        Tile in its own frame.
-    texture : (C, Ht, Wt) array or tensor, values in [0, 1], C = 1 or 3
-    pixels_per_unit : float
-        Scale; choose the output's so that the texture is filtered at its footprint.
-    pad : int
-        Empty pixels around the tile's bounding box.
-    band : float
-        Width in pixels of the band around the outline where ``distance`` is exact.
-    """
-    V = vertices_array(mesh, V)
-    tex = texture_tensor(texture)
+def _scale_frame(V: np.ndarray, pixels_per_unit, pad: int):
+    """(h, w, origin, ppu, camera) of the bounding box of ``V`` at a scale, ``pad`` pixels
+    of border."""
     ppu = float(pixels_per_unit)
     if not ppu > 0:
         raise ValueError(f"pixels_per_unit: expected a positive number, got {pixels_per_unit}")
@@ -607,12 +608,85 @@ def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float, pad: i
     cam = Camera(phi=torch.zeros(1, dtype=f32), scale=torch.tensor([ppu / half], dtype=f32),
                  translation=torch.tensor([[-(0.5 * w + ppu * origin[0]) / half,
                                             (0.5 * h - ppu * origin[1]) / half]], dtype=f32))
+    return h, w, origin, ppu, cam
+
+
+def _square_frame(V: np.ndarray, size, margin: float):
+    """(h, w, origin, ppu, camera) of ``V`` fitted in a ``size`` square, ``margin`` (a
+    fraction of ``size``) on each side (:func:`escherkit.render.frame_tile`)."""
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+        raise ValueError(f"size: expected a positive int, got {size!r}")
+    size = int(size)
+    if size * size > MAX_PIXELS:
+        raise ValueError(f"size: expected at most {math.isqrt(MAX_PIXELS)} pixels, got {size}")
+    cam = frame_tile(torch.as_tensor(V, dtype=torch.float32), size, size, margin=margin)
+    s, (tx, ty) = float(cam.scale[0]), (float(t) for t in cam.translation[0])
+    origin = np.array([(-1.0 - tx) / s, (1.0 - ty) / s])  # ndc (-1, 1) is the top left
+    return size, size, origin, float(cam.pixels_per_unit(size, size)[0]), cam
+
+
+def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float | None = None,
+                      pad: int = 4, band: float | None = 8.0, *, size: int | None = None,
+                      margin: float = 0.04, phi: float = 0.0) -> TileImage:
+    """The one picture of a tile: the textured tile rendered once, turned by ``phi``.
+
+    Every picture of a single tile (the tiling pictures' stamp, the SVG's embedded
+    picture, a run's ``tile.png`` and live view, the metrics' render) is this function.
+    Two framings, give one:
+
+    - at a scale, ``pixels_per_unit``: the tile's (turned) bounding box with a
+      ``pad``-pixel border, so that the texture is filtered at the footprint it has in a
+      tiling picture of that scale;
+    - in a square, ``size``: a ``size`` x ``size`` image with the (turned) bounding box
+      fitted inside a border of ``margin`` (a fraction of ``size``) on each side.
+
+    Parameters
+    ----------
+    mesh : TileMesh
+    V : (n, 2) array or tensor
+        Tile in its own frame.
+    texture : (C, Ht, Wt) array or tensor, values in [0, 1], C = 1 or 3
+    pixels_per_unit : float, optional
+        Scale (first framing).
+    pad : int
+        Empty pixels around the tile's bounding box (first framing).
+    band : float or None
+        Width in pixels of the band around the outline where ``distance`` is exact;
+        None: no distance (the tiling pictures need it, a single picture does not).
+    size : int, optional
+        Side of the square (second framing).
+    margin : float
+        Border of the square, in [0, 0.5).
+    phi : float
+        Rotation of the tile in the picture (the run's global rotation), radians.
+
+    Returns
+    -------
+    TileImage
+        Premultiplied colour, alpha, and the frame (``origin``, ``pixels_per_unit``,
+        ``phi``) that maps its pixels back to the tile.
+    """
+    if (pixels_per_unit is None) == (size is None):
+        given = "both" if size is not None else "neither"
+        raise ValueError(f"render_tile_image: expected pixels_per_unit or size, got {given}")
+    V = vertices_array(mesh, V)
+    tex = texture_tensor(texture)
+    phi = float(phi)
+    if not math.isfinite(phi):
+        raise ValueError(f"phi: expected a finite angle, got {phi}")
+    Vr = V if phi == 0.0 else V @ rotation(phi).T
+    h, w, origin, ppu, cam = (_scale_frame(Vr, pixels_per_unit, pad) if size is None
+                              else _square_frame(Vr, size, margin))
+    cam = Camera(phi=torch.tensor([phi], dtype=torch.float32), scale=cam.scale,
+                 translation=cam.translation)
     with torch.no_grad():
-        out = render_tiles(torch.as_tensor(V, dtype=f32), mesh.faces, mesh.uv, tex, cam, h, w,
-                           background=0.0)
-    P = (V[mesh.boundary_loop] - origin) * np.array([ppu, -ppu])
-    dist = _outline_distance(P, h, w, band)
-    return TileImage(out.image[0].float(), out.alpha[0].float(), dist, origin, ppu)
+        out = render_tiles(torch.as_tensor(V, dtype=torch.float32), mesh.faces, mesh.uv, tex,
+                           cam, h, w, background=0.0)
+    dist = None
+    if band is not None:
+        P = (Vr[mesh.boundary_loop] - origin) * np.array([ppu, -ppu])
+        dist = _outline_distance(P, h, w, band)
+    return TileImage(out.image[0].float(), out.alpha[0].float(), dist, origin, ppu, phi)
 
 
 def _union_coverage(mesh: TileMesh, placed, H: int, W: int) -> torch.Tensor:
