@@ -120,12 +120,12 @@ def _one_line_error(capsys, *words):
 
 
 @pytest.mark.parametrize("extra, words", [
-    (["--checkpoint-every", "0"], ["checkpoint_every must be a positive int, got 0"]),
-    (["--device", "banana"], ["device must be 'auto', 'cpu'", "'banana'"]),
-    (["--seed", "-1"], ["seed must be an int"]),
-    (["--steps", "-3"], ["steps must be a non-negative int"]),
-    (["--mesh-resolution", "2000"], ["mesh_resolution must be at most 256, got 2000"]),
-    (["--resolution", "100000"], ["render_size must be at most 2048, got 100000"]),
+    (["--checkpoint-every", "0"], ["checkpoint_every: expected a positive int, got 0"]),
+    (["--device", "banana"], ["device: expected 'auto', 'cpu'", "'banana'"]),
+    (["--seed", "-1"], ["seed: expected an int", "got -1"]),
+    (["--steps", "-3"], ["steps: expected a non-negative int, got -3"]),
+    (["--mesh-resolution", "2000"], ["mesh_resolution: expected at most 256, got 2000"]),
+    (["--resolution", "100000"], ["render_size: expected at most 2048, got 100000"]),
 ])
 def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, words):
     rc = main(["escherize", "--target", "bird", "--out", str(tmp_path / "x"), *TINY, *extra])

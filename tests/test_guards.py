@@ -45,7 +45,8 @@ def _quick(fn, seconds=2.0):
 
 # ----------------------------------------------------------------------------- item 5
 def test_mesh_resolution_cap():
-    with pytest.raises(ValueError, match="at most 256 vertices per side, got 2000"):
+    with pytest.raises(ValueError, match="resolution: expected at most 256 vertices per side "
+                                         "for group 442, got 2000"):
         _quick(lambda: ek.make_mesh("442", 2000))
 
 
@@ -73,7 +74,7 @@ def test_huge_targets_are_reduced_or_refused(tmp_path):
 
 
 def test_render_size_caps():
-    with pytest.raises(ValueError, match="render_size must be at most 2048, got 100000"):
+    with pytest.raises(ValueError, match="render_size: expected at most 2048, got 100000"):
         OptimizeConfig(render_size=100000)
     V = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     cam = ek.render.frame_tile(V, 8, 8)
@@ -146,20 +147,20 @@ def test_theta_helpers_refuse_nan(mesh442):
 
 
 @pytest.mark.parametrize("field, value, match", [
-    ("lr_theta", 0.0, "lr_theta must be a finite number > 0, got 0.0"),
-    ("lr_texture", -0.1, "lr_texture must be a finite number > 0"),
-    ("lr_phi", float("nan"), "lr_phi must be a finite number > 0, got nan"),
+    ("lr_theta", 0.0, "lr_theta: expected a finite number > 0, got 0.0"),
+    ("lr_texture", -0.1, "lr_texture: expected a finite number > 0, got -0.1"),
+    ("lr_phi", float("nan"), "lr_phi: expected a finite number > 0, got nan"),
     ("lr_theta", float("inf"), "finite"),
-    ("lr_theta", "0.1", "lr_theta must be a finite number"),
-    ("laplacian", "cotan", "laplacian must be one of"),
-    ("device", "banana", "device must be 'auto'"),
-    ("device", 3, "device must be a string"),
-    ("seed", -1, "seed must be an int"),
-    ("seed", 1.5, "seed must be an int"),
-    ("checkpoint_every", 0, "checkpoint_every must be a positive int"),
-    ("steps", True, "steps must be a non-negative int"),
-    ("rgb", "yes", "rgb must be True or False"),
-    ("texture_drop", float("nan"), "texture_drop must lie in"),
+    ("lr_theta", "0.1", "lr_theta: expected a finite number > 0, got '0.1'"),
+    ("laplacian", "cotan", "laplacian: expected one of"),
+    ("device", "banana", "device: expected 'auto'"),
+    ("device", 3, "device: expected a string"),
+    ("seed", -1, r"seed: expected an int in \[0, 2\*\*63 - 8\), got -1"),
+    ("seed", 1.5, "seed: expected an int in .*, got 1.5"),
+    ("checkpoint_every", 0, "checkpoint_every: expected a positive int, got 0"),
+    ("steps", True, "steps: expected a non-negative int, got True"),
+    ("rgb", "yes", "rgb: expected True or False, got 'yes'"),
+    ("texture_drop", float("nan"), r"texture_drop: expected a number in \[0, 1\], got nan"),
     ("guidance", {"kind": "image"}, "needs a 'target'"),
     ("guidance", {"kind": "image", "target": "no/such/picture.png"}, "existing image file"),
     ("guidance", {"kind": "sds", "prompt": 7}, "needs a 'prompt'"),

@@ -268,7 +268,8 @@ def test_weight_range_round_trip_and_bounds():
     assert float(w.min()) > 0.01 and float(w.max()) < 0.99
     np.testing.assert_allclose(ek.theta_from_weights(w.numpy(), rng), theta.numpy(),
                                rtol=1e-9, atol=1e-9)
-    with pytest.raises(ValueError, match=r"weights must lie in \(0.05, 0.95\)"):
+    with pytest.raises(ValueError,
+                       match=r"weights: expected values in \(0.05, 0.95\), got \[0.02, 0.02\]"):
         ek.theta_from_weights([0.02])
     for bad in ([0.5, 0.5], [0.0, 1.0], [-1, 2], [0.1], "ab"):
         with pytest.raises(ValueError, match="weight_range"):

@@ -169,7 +169,7 @@ def test_split_and_internal_symmetry_run():
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="unknown wallpaper group"):
         OptimizeConfig(group="p7")
-    with pytest.raises(ValueError, match="batch_size must be a positive int, got 0"):
+    with pytest.raises(ValueError, match="batch_size: expected a positive int, got 0"):
         small(batch_size=0)
     with pytest.raises(ValueError, match="texture_drop"):
         small(texture_drop=2.0)
@@ -262,18 +262,20 @@ def corrupt_vertex(obj, text_of_x):
 
 def test_config_weight_range_and_lattice():
     cfg = small(weight_range=(0.01, 0.99))
-    assert cfg.weight_range == [0.01, 0.99]  # a list: config.json stays JSON
+    assert cfg.weight_range == (0.01, 0.99)  # a tuple, as FitConfig's and the embedding's
+    assert cfg.to_dict()["weight_range"] == [0.01, 0.99]  # a list: config.json stays JSON
     assert OptimizeConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert small(weight_range=[0.01, 0.99]) == cfg  # a JSON list is taken as the pair
     opt = TileOptimizer(cfg)
     assert opt.embedding.weight_range == (0.01, 0.99)
     w = opt.embedding.weights(torch.full((opt.mesh.n_edges,), 30.0, dtype=torch.float64))
     assert float(w.max()) == pytest.approx(0.99)
-    assert small().weight_range == [0.05, 0.95] and small().lattice is False
+    assert small().weight_range == (0.05, 0.95) and small().lattice is False
     with pytest.raises(ValueError, match="0 < lo < hi"):
         small(weight_range=[0.5, 0.2])
-    with pytest.raises(ValueError, match="weight_range must be a list"):
+    with pytest.raises(ValueError, match=r"weight_range: expected two numbers \(lo, hi\), got 0.5"):
         small(weight_range=0.5)
-    with pytest.raises(ValueError, match="lattice must be a bool"):
+    with pytest.raises(ValueError, match="lattice: expected True or False, got 'yes'"):
         small(lattice="yes")
 
 

@@ -129,15 +129,15 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
     if isinstance(base, OptimizeConfig):
         base = base.to_dict()
     if not isinstance(base, dict):
-        raise ValueError(f"sweep spec: 'base' must be a dict of config fields, got "
+        raise ValueError(f"sweep spec: 'base': expected a dict of config fields, got "
                          f"{_kind(base)}")
     configs = spec.get("configs", [{}])
     if not isinstance(configs, (list, tuple)) or not configs:
-        raise ValueError(f"sweep spec: 'configs' must be a non-empty list, got "
+        raise ValueError(f"sweep spec: 'configs': expected a non-empty list, got "
                          f"{_kind(configs)}")
     grid = spec.get("grid", {})
     if not isinstance(grid, dict):
-        raise ValueError(f"sweep spec: 'grid' must be a dict of axes, got {_kind(grid)}")
+        raise ValueError(f"sweep spec: 'grid': expected a dict of axes, got {_kind(grid)}")
     fields = {f.name for f in dataclasses.fields(OptimizeConfig)}
     axes = []
     for key, values in grid.items():
@@ -147,8 +147,8 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
                                  f"takes a list of values, got a dict")
             bad = [k for k, v in values.items() if not isinstance(v, dict)]
             if bad or not values:
-                raise ValueError(f"sweep spec: named-variant axis {key!r} must map labels to "
-                                 f"dicts of config fields, got {_kind(values)}")
+                raise ValueError(f"sweep spec: named-variant axis {key!r}: expected a map of "
+                                 f"labels to dicts of config fields, got {_kind(values)}")
             axes.append([({key: label}, change) for label, change in values.items()])
         elif isinstance(values, (list, tuple)) and values:
             if key not in fields:
@@ -157,13 +157,13 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
                                  f"variants)")
             axes.append([({}, {key: v}) for v in values])
         else:
-            raise ValueError(f"sweep spec: grid axis {key!r} must be a non-empty list (or a "
+            raise ValueError(f"sweep spec: grid axis {key!r}: expected a non-empty list (or a "
                              f"dict of named variants), got {_kind(values)}")
     out = []
     for j, item in enumerate(configs):
         item = item.to_dict() if isinstance(item, OptimizeConfig) else item
         if not isinstance(item, dict):
-            raise ValueError(f"sweep spec: configs[{j}] must be a dict, got {_kind(item)}")
+            raise ValueError(f"sweep spec: configs[{j}]: expected a dict, got {_kind(item)}")
         for combo in itertools.product(*axes):
             labels, fields_ = {}, {**base, **item}
             for lab, change in combo:

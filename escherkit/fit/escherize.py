@@ -46,7 +46,7 @@ import functools
 import math
 import time
 import weakref
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
@@ -65,6 +65,7 @@ from ..tile.embedding import (
     weight_range_bounds,
 )
 from ..tile.mesh import _shape_corners, make_mesh
+from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
 from .outline import (
     _shift_scores,
     as_outline,
@@ -133,20 +134,20 @@ class FitConfig:
     def __post_init__(self):
         for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts",
                      "start_phases"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be a positive int, got {v!r}")
-        if self.mesh_resolution is not None and (not isinstance(self.mesh_resolution, int)
-                                                 or self.mesh_resolution < 3):
-            raise ValueError(f"mesh_resolution must be None (from boundary_vertices) or an "
-                             f"int >= 3, got {self.mesh_resolution!r}")
+            check_int(name, getattr(self, name), 1)
+        if self.mesh_resolution is not None:
+            check_int("mesh_resolution", self.mesh_resolution, 3,
+                      what="None (from boundary_vertices) or an int >= 3")
         for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
                      "match_vertices", "refine_groups", "finish"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ValueError(f"{name} must be a non-negative int, got {v!r}")
-        weight_range_bounds(self.weight_range)  # raises unless 0 < lo < hi, finite
-        self.weight_range = tuple(float(x) for x in self.weight_range)
+            check_int(name, getattr(self, name), 0)
+        for name in ("lr", "lr_lattice", "lr_potential"):
+            check_number(name, getattr(self, name), 0.0, low_open=True)
+        check_number("lr_end", self.lr_end, 0.0)
+        for name in ("simple_starts", "potential", "lattice"):
+            check_bool(name, getattr(self, name))
+        check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
+        self.weight_range = check_weight_range(self.weight_range)
 
     def resolution_for(self, group) -> int:
         """Mesh resolution: ``mesh_resolution``, or the one whose boundary loop has about
@@ -159,9 +160,7 @@ class FitConfig:
         return max(3, round(self.boundary_vertices / k) + 1)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["weight_range"] = list(self.weight_range)
-        return d
+        return config_dict(self)
 
 
 @dataclass

@@ -56,8 +56,16 @@ from ..pictures.export import png_bytes, save_obj, save_png, save_tiling_svg
 from ..pictures.tiling import render_tile_image, tiling_image
 from ..render import Camera, frame_tile, random_similarity, render_tiles
 from ..tile.checks import TileReport, check_tile, tile_copies
-from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
-from ..tile.mesh import MAX_RESOLUTION, TileMesh, make_mesh
+from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step
+from ..tile.mesh import MAX_RESOLUTION, MIN_RESOLUTION, TileMesh, make_mesh
+from .configs import (
+    check_bool,
+    check_choice,
+    check_int,
+    check_number,
+    check_weight_range,
+    config_dict,
+)
 from .outline import load_outline, procrustes_loss, target_samples
 
 CHECKPOINT = "checkpoint.pt"
@@ -85,14 +93,14 @@ def check_device(device) -> str:
     a ValueError.  Whether the device exists on this machine is checked by
     :func:`resolve_device`."""
     if not isinstance(device, str):
-        raise ValueError(f"device must be a string such as 'auto', 'cpu' or 'cuda', got "
+        raise ValueError(f"device: expected a string such as 'auto', 'cpu' or 'cuda', got "
                          f"{device!r}")
     if device == "auto":
         return device
     try:
         torch.device(device)
     except (RuntimeError, ValueError):
-        raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N' (a torch device), "
+        raise ValueError(f"device: expected 'auto', 'cpu', 'cuda' or 'cuda:N' (a torch device), "
                          f"got {device!r}") from None
     return device
 
@@ -125,7 +133,7 @@ def _check_guidance_spec(spec, check_files: bool) -> None:
     """Check ``OptimizeConfig.guidance`` (its kind, and its target or prompt)."""
     kinds = ("image", "composite", "sds")
     if not isinstance(spec, dict) or "kind" not in spec:
-        raise ValueError(f"guidance must be a dict with a 'kind', got {spec!r}")
+        raise ValueError(f"guidance: expected a dict with a 'kind', got {spec!r}")
     kind = spec["kind"]
     if kind in TARGET_KINDS:
         target = spec.get("target")
@@ -164,11 +172,12 @@ class OptimizeConfig:
     ``lattice``: also optimise the group's area-preserving lattice map (shear and stretch
     for o, 2222; a stretch along the axes for the rectangular and rhombic groups; nothing
     for the others), at rate ``lr_lattice``.  Off by default (the paper keeps the lattice
-    fixed); the escherize command turns it on.  ``weight_range``: ``[lo, hi]`` of the edge
-    weights, ``0 < lo < hi`` (the paper's [0.05, 0.95] by default).
+    fixed); the escherize command turns it on.  ``weight_range``: ``(lo, hi)`` of the edge
+    weights, ``0 < lo < hi`` (the paper's (0.05, 0.95) by default; any pair is taken and
+    held as a tuple, written to config.json as a list).
 
     Every field is checked when the config is made (ValueError naming the field, what was
-    expected and what was given).  Limits: ``mesh_resolution`` <= 256 (``make_mesh``),
+    expected and what was given).  Limits: ``mesh_resolution`` in [3, 256] (``make_mesh``),
     ``render_size`` <= 2048, ``batch_size`` <= 64, ``texture_size`` <= 4096, ``split``
     <= 16; learning rates finite and > 0; ``seed`` an int in [0, 2**63 - 8).  ``device``
     is ``"auto"`` (default: CUDA when available, else the CPU; stored as "auto", so a run
@@ -198,7 +207,7 @@ class OptimizeConfig:
     laplacian: str = "auto"
     lattice: bool = False
     lr_lattice: float = 0.01
-    weight_range: list = field(default_factory=lambda: list(WEIGHT_RANGE))
+    weight_range: tuple = WEIGHT_RANGE
     seed: int = 0
     checkpoint_every: int = 200
     device: str = "auto"
@@ -208,46 +217,27 @@ class OptimizeConfig:
     def __post_init__(self, check_files: bool = True):
         get_group(self.group)  # raises for an unknown name
         for name, cap in LIMITS.items():
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be a positive int, got {v!r}")
-            if v > cap:
-                raise ValueError(f"{name} must be at most {cap}, got {v}")
-        if not isinstance(self.steps, int) or isinstance(self.steps, bool) or self.steps < 0:
-            raise ValueError(f"steps must be a non-negative int, got {self.steps!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or \
-                not 0 <= self.seed < 2**63 - 8:
-            raise ValueError(f"seed must be an int in [0, 2**63 - 8), got {self.seed!r}")
+            low = MIN_RESOLUTION if name == "mesh_resolution" else 1
+            check_int(name, getattr(self, name), low, cap)
+        check_int("steps", self.steps, 0)
+        check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
         for name in ("lr_theta", "lr_texture", "lr_phi", "lr_lattice"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if isinstance(self.texture_drop, bool) or not isinstance(self.texture_drop, (
-                int, float)) or not 0.0 <= self.texture_drop <= 1.0:
-            raise ValueError(f"texture_drop must lie in [0, 1], got {self.texture_drop!r}")
+            check_number(name, getattr(self, name), 0.0, low_open=True)
+        check_number("texture_drop", self.texture_drop, 0.0, 1.0)
         for name in ("rgb", "random_background", "equal_learning_rates", "augment",
-                     "optimize_geometry", "internal_symmetry"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if self.laplacian not in LAPLACIANS:
-            raise ValueError(f"laplacian must be one of {LAPLACIANS}, got {self.laplacian!r}")
+                     "optimize_geometry", "internal_symmetry", "lattice"):
+            check_bool(name, getattr(self, name))
+        check_choice("laplacian", self.laplacian, LAPLACIANS)
         check_device(self.device)
         _check_guidance_spec(self.guidance, check_files)
-        if not isinstance(self.lattice, bool):
-            raise ValueError(f"lattice must be a bool, got {self.lattice!r}")
-        if isinstance(self.weight_range, (str, bytes)) or not hasattr(self.weight_range,
-                                                                        "__len__"):
-            raise ValueError(f"weight_range must be a list [lo, hi], got {self.weight_range!r}")
-        weight_range_bounds(self.weight_range)  # 0 < lo < hi
-        self.weight_range = [float(x) for x in self.weight_range]
+        self.weight_range = check_weight_range(self.weight_range)
 
     @property
     def channels(self) -> int:
         return 3 if self.rgb else 1
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return config_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict, check_files: bool = True) -> OptimizeConfig:

@@ -93,7 +93,7 @@ def resample_closed(P, n: int, phase: float = 0.0):
     starting at ``P[0]`` (``phase``: that many samples further along, any real number).
     Works on numpy arrays and (differentiably) on torch tensors."""
     if not isinstance(n, (int, np.integer)) or n < 3:
-        raise ValueError(f"n must be an int >= 3, got {n!r}")
+        raise ValueError(f"n: expected an int >= 3, got {n!r}")
     phase = float(phase) % n
     if isinstance(P, torch.Tensor):
         seg = torch.roll(P, -1, dims=0) - P

@@ -24,7 +24,7 @@ def get_group(name: str | GroupSpec) -> GroupSpec:
     if isinstance(name, GroupSpec):
         return name
     if not isinstance(name, str):
-        raise ValueError(f"group name must be a str, got {type(name).__name__}")
+        raise ValueError(f"group name: expected a str, got {type(name).__name__}")
     key = name.strip()
     if key in GROUPS:
         return GROUPS[key]

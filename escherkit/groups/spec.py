@@ -128,10 +128,11 @@ class GroupSpec:
         A = np.asarray(A.detach().cpu().numpy() if hasattr(A, "detach") else A,
                        dtype=np.float64)
         if A.shape != (2, 2) or not np.all(np.isfinite(A)):
-            raise ValueError(f"A must be a finite (2, 2) matrix, got shape {A.shape}")
+            raise ValueError(f"A: expected a finite (2, 2) matrix, got shape {A.shape}"
+                             + ("" if A.shape != (2, 2) else " with NaN or inf entries"))
         det = float(np.linalg.det(A))
         if det <= 1e-12:
-            raise ValueError(f"A must have a positive determinant (keep orientation), "
+            raise ValueError(f"A: expected a positive determinant (keep orientation), "
                              f"got det {det:.4g}")
         Ai = np.linalg.inv(A)
 
@@ -208,7 +209,8 @@ class GroupSpec:
 
     def _validate(self):
         if self.area <= 0:
-            raise ValueError(f"group {self.name}: corners must be counter-clockwise")
+            raise ValueError(f"group {self.name}: corners: expected counter-clockwise order, "
+                             f"got signed area {self.area:.4g}")
         used = set(self.mirrors)
         for p in self.pairings:
             for s in (p.a, p.b):

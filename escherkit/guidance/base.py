@@ -98,7 +98,7 @@ class LossGuidance(Guidance):
             loss = self.fn(images)
         if not isinstance(loss, torch.Tensor) or loss.numel() != 1:
             got = tuple(loss.shape) if isinstance(loss, torch.Tensor) else type(loss).__name__
-            raise ValueError(f"the wrapped function must return a one-element tensor, got {got}")
+            raise ValueError(f"fn: expected a function returning a one-element tensor, got {got}")
         loss = loss.reshape(())
         return GuidanceOutput(loss=loss, diagnostics={self.name: float(loss.detach())})
 

@@ -45,7 +45,7 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
     """
     group = get_group(group)
     if not isinstance(rings, (int, np.integer)) or rings < 0:
-        raise ValueError(f"rings must be a non-negative int, got {rings!r}")
+        raise ValueError(f"rings: expected a non-negative int, got {rings!r}")
     c = group.reference_point if V is None else as_numpy(V).mean(axis=0)
     L = group.lattice
     cells = [group._reduce(g, L, c) for g in group.cell_isometries]
@@ -477,7 +477,7 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     group = get_group(group)
     V = as_numpy(V)
     if V.shape[0] != mesh.n_vertices:
-        raise ValueError(f"V must have {mesh.n_vertices} rows for this mesh, got {V.shape[0]}")
+        raise ValueError(f"V: expected {mesh.n_vertices} rows for this mesh, got {V.shape[0]}")
     if mesh.group != group.base.name:
         raise ValueError(f"mesh was made for group {mesh.group!r}, got group {group.name!r}")
     own = maps is None

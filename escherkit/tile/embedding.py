@@ -45,10 +45,10 @@ def weight_range_bounds(weight_range=WEIGHT_RANGE) -> tuple[float, float]:
     try:
         lo, hi = (float(x) for x in weight_range)
     except (TypeError, ValueError):
-        raise ValueError(f"weight_range must be two numbers [lo, hi], got {weight_range!r}"
+        raise ValueError(f"weight_range: expected two numbers (lo, hi), got {weight_range!r}"
                          ) from None
     if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo < hi):
-        raise ValueError(f"weight_range must satisfy 0 < lo < hi, got [{lo}, {hi}]")
+        raise ValueError(f"weight_range: expected 0 < lo < hi, got ({lo}, {hi})")
     if (lo, hi) == WEIGHT_RANGE:
         return W_MIN, W_SPAN
     return lo, hi - lo
@@ -67,10 +67,10 @@ def theta_from_weights(w, weight_range=WEIGHT_RANGE) -> np.ndarray:
     lo, span = weight_range_bounds(weight_range)
     w = np.asarray(w, dtype=np.float64)
     if not np.all(np.isfinite(w)):
-        raise ValueError(f"weights must be finite numbers in ({lo:.4g}, {lo + span:.4g}), "
+        raise ValueError(f"weights: expected finite numbers in ({lo:.4g}, {lo + span:.4g}), "
                          f"got {int(np.sum(~np.isfinite(w)))} NaN or inf")
     if np.any(w <= lo) or np.any(w >= lo + span):
-        raise ValueError(f"weights must lie in ({lo:.4g}, {lo + span:.4g}), got "
+        raise ValueError(f"weights: expected values in ({lo:.4g}, {lo + span:.4g}), got "
                          f"[{w.min():.4g}, {w.max():.4g}]")
     p = (w - lo) / span
     return np.log(p) - np.log1p(-p)
@@ -925,7 +925,7 @@ class OrbifoldTutte(torch.nn.Module):
         weight_range_bounds(weight_range)  # validates
         self.weight_range = tuple(float(x) for x in weight_range)
         if laplacian not in ("auto", "directed", "symmetric", "balanced"):
-            raise ValueError("laplacian must be 'auto', 'directed', 'symmetric' or "
+            raise ValueError("laplacian: expected 'auto', 'directed', 'symmetric' or "
                              f"'balanced', got {laplacian!r}")
         if mesh.group != group.name:
             raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
@@ -969,18 +969,18 @@ class OrbifoldTutte(torch.nn.Module):
         theta = self.theta if theta is None else theta
         E = self.n_edges
         if not isinstance(theta, torch.Tensor):
-            raise ValueError(f"theta must be a torch.Tensor of shape ({E},) or (B, {E}), "
+            raise ValueError(f"theta: expected a torch.Tensor of shape ({E},) or (B, {E}), "
                              f"got {type(theta).__name__}")
         if not theta.dtype.is_floating_point or theta.is_complex():
-            raise ValueError(f"theta must be a real floating tensor, got dtype {theta.dtype}")
+            raise ValueError(f"theta: expected a real floating tensor, got dtype {theta.dtype}")
         if theta.dim() not in (1, 2) or theta.shape[-1] != E:
-            raise ValueError(f"theta must have shape ({E},) or (B, {E}), "
+            raise ValueError(f"theta: expected shape ({E},) or (B, {E}), "
                              f"got {tuple(theta.shape)}")
         if theta.dim() == 2 and theta.shape[0] == 0:
             raise ValueError(f"theta: expected a batch of at least one row, got shape "
                              f"{tuple(theta.shape)}")
         if not torch.isfinite(theta).all():
-            raise ValueError("theta must be finite, got NaN or inf entries")
+            raise ValueError("theta: expected finite values, got NaN or inf entries")
         device = theta.device
         w = self.weights(theta.to(device="cpu", dtype=torch.float64))
         return solve_tutte(self.system, w).to(device)

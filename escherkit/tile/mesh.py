@@ -201,13 +201,13 @@ def segments_for(group: GroupSpec | str, resolution: int) -> int:
     """Number of segments per side of the basic shape that ``make_mesh`` will use."""
     group = get_group(group)
     if not isinstance(resolution, (int, np.integer)) or isinstance(resolution, bool):
-        raise ValueError(f"resolution must be an int, got {type(resolution).__name__}")
+        raise ValueError(f"resolution: expected an int, got {type(resolution).__name__}")
     if resolution < MIN_RESOLUTION:
-        raise ValueError(f"resolution for group {group.name} must be at least "
-                         f"{MIN_RESOLUTION} vertices per side, got {resolution}")
+        raise ValueError(f"resolution: expected at least {MIN_RESOLUTION} vertices per side "
+                         f"for group {group.name}, got {resolution}")
     if resolution > MAX_RESOLUTION:
-        raise ValueError(f"resolution for group {group.name} must be at most "
-                         f"{MAX_RESOLUTION} vertices per side, got {resolution}")
+        raise ValueError(f"resolution: expected at most {MAX_RESOLUTION} vertices per side "
+                         f"for group {group.name}, got {resolution}")
     k = int(resolution) - 1
     if len(_shape_corners(group.corners)) != len(group.corners) and k % 2:
         k += 1  # a side whose halves are paired needs a vertex at its midpoint
