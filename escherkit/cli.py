@@ -61,6 +61,16 @@ def build_parser() -> argparse.ArgumentParser:
                     "optimised for a text prompt (SDS) or a target picture.")
     sub = ap.add_subparsers(dest="command", required=True)
 
+    _add_generate(sub)
+    _add_escherize(sub)
+    _add_render_tiling(sub)
+    sub.add_parser("groups", help="list the wallpaper groups")
+    _add_sweep(sub)
+    return ap
+
+
+def _add_generate(sub) -> None:
+    """``escherkit generate``: text prompt -> tiling (SDS)."""
     g = sub.add_parser("generate", help="text prompt -> tiling, with Stable Diffusion (SDS); "
                        "needs the model weights (a GPU is advised)")
     g.add_argument("--prompt", required=True, action="append",
@@ -87,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "keeps the group; the paper keeps it fixed)")
     _common(g, steps=6000, size=512, batch=8, mesh=40)
 
+
+def _add_escherize(sub) -> None:
+    """``escherkit escherize``: target outline or picture -> tiling."""
     e = sub.add_parser("escherize", help="target outline or picture -> tiling (offline, "
                        "seconds to a minute on a CPU)")
     e.add_argument("--target", required=True,
@@ -117,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
             action.help = ("vertices per side of the tile mesh (default: fit about 64 "
                            "boundary vertices, render 24)")
 
+
+def _add_render_tiling(sub) -> None:
+    """``escherkit render-tiling``: a finished run's tiling drawn again."""
     r = sub.add_parser(
         "render-tiling", help="draw the tiling of a finished run again",
         description="Draw the tiling of a run as a PNG that copies of the tile cover edge "
@@ -143,8 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="PNG path (default: RUN_DIR/tiling_<W>x<H>.png, or "
                                  "tiling_<N>.png for a square)")
 
-    sub.add_parser("groups", help="list the wallpaper groups")
 
+def _add_sweep(sub) -> None:
+    """``escherkit sweep``: a grid of configs on Ray."""
     w = sub.add_parser("sweep", help="run a grid of configs, one run folder each, on Ray (this "
                        "machine or a cluster); again, it only does what is missing")
     w.add_argument("spec", help="JSON file: a list of configs, or {\"base\": {...}, \"grid\": "
@@ -155,7 +172,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "CPUs and GPUs allow)")
     w.add_argument("--return-files", action="store_true", help="cluster without shared "
                    "storage: runs work on their node and send their files back to --out")
-    return ap
 
 
 def _config_from(args, guidance: dict):

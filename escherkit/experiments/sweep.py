@@ -97,23 +97,7 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
     - a path to a JSON file holding either of the above.
     """
     if isinstance(spec, (str, os.PathLike)):
-        path = Path(spec)
-        if not path.exists():
-            raise FileNotFoundError(f"sweep spec: no such file {str(path)!r}")
-        if not path.is_file():
-            raise ValueError(f"sweep spec: expected a JSON file, got {str(path)!r}, which is "
-                             f"{'a folder' if path.is_dir() else 'not a regular file'}")
-        try:
-            spec = json.loads(path.read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise ValueError(f"sweep spec {str(path)!r}: expected a JSON text file, got "
-                             "bytes that are not UTF-8") from None
-        except json.JSONDecodeError as err:
-            raise ValueError(f"sweep spec {str(path)!r} is not valid JSON: {err.msg} (line "
-                             f"{err.lineno}, column {err.colno})") from None
-        except RecursionError:
-            raise ValueError(f"sweep spec {str(path)!r}: expected a JSON list or object, got "
-                             "one nested too deeply to read") from None
+        spec = _read_spec(Path(spec))
     if isinstance(spec, OptimizeConfig):
         spec = [spec]
     if isinstance(spec, (list, tuple)):
@@ -138,6 +122,46 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
     grid = spec.get("grid", {})
     if not isinstance(grid, dict):
         raise ValueError(f"sweep spec: 'grid': expected a dict of axes, got {_kind(grid)}")
+    axes = _grid_axes(grid)
+    out = []
+    for j, item in enumerate(configs):
+        item = item.to_dict() if isinstance(item, OptimizeConfig) else item
+        if not isinstance(item, dict):
+            raise ValueError(f"sweep spec: configs[{j}]: expected a dict, got {_kind(item)}")
+        for combo in itertools.product(*axes):
+            labels, fields_ = {}, {**base, **item}
+            for lab, change in combo:
+                labels.update(lab)
+                fields_.update(change)
+            out.append((labels, _config(fields_, f"sweep spec run {len(out)}")))
+    return out
+
+
+def _read_spec(path: Path):
+    """The JSON of a sweep spec file (a one-line error for a missing, binary, invalid or
+    too deeply nested file)."""
+    if not path.exists():
+        raise FileNotFoundError(f"sweep spec: no such file {str(path)!r}")
+    if not path.is_file():
+        raise ValueError(f"sweep spec: expected a JSON file, got {str(path)!r}, which is "
+                         f"{'a folder' if path.is_dir() else 'not a regular file'}")
+    try:
+        spec = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"sweep spec {str(path)!r}: expected a JSON text file, got "
+                         "bytes that are not UTF-8") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"sweep spec {str(path)!r} is not valid JSON: {err.msg} (line "
+                         f"{err.lineno}, column {err.colno})") from None
+    except RecursionError:
+        raise ValueError(f"sweep spec {str(path)!r}: expected a JSON list or object, got "
+                         "one nested too deeply to read") from None
+    return spec
+
+
+def _grid_axes(grid: dict) -> list[list[tuple[dict, dict]]]:
+    """The axes of a sweep grid, each a list of ``(labels, changed fields)``: a list of
+    values of a config field, or named variants ``{label: {field: value}}``."""
     fields = {f.name for f in dataclasses.fields(OptimizeConfig)}
     axes = []
     for key, values in grid.items():
@@ -159,18 +183,7 @@ def expand(spec) -> list[tuple[dict, OptimizeConfig]]:
         else:
             raise ValueError(f"sweep spec: grid axis {key!r}: expected a non-empty list (or a "
                              f"dict of named variants), got {_kind(values)}")
-    out = []
-    for j, item in enumerate(configs):
-        item = item.to_dict() if isinstance(item, OptimizeConfig) else item
-        if not isinstance(item, dict):
-            raise ValueError(f"sweep spec: configs[{j}]: expected a dict, got {_kind(item)}")
-        for combo in itertools.product(*axes):
-            labels, fields_ = {}, {**base, **item}
-            for lab, change in combo:
-                labels.update(lab)
-                fields_.update(change)
-            out.append((labels, _config(fields_, f"sweep spec run {len(out)}")))
-    return out
+    return axes
 
 
 def config_hash(config: OptimizeConfig) -> str:
@@ -398,78 +411,19 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
         raise ValueError(f"workers: expected a positive int or None, got {workers!r}")
     if not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries: expected a non-negative int, got {retries!r}")
+    # 1. the runs, checked before anything runs
     runs = expand(configs)
-    if not runs:
-        raise ValueError("sweep: no configs given")
-    names = [run_name(cfg) for _, cfg in runs]
-    seen: dict[str, int] = {}
-    for i, n in enumerate(names):
-        if n in seen:
-            raise ValueError(f"sweep: configs {seen[n]} and {i} are the same run ({n}); "
-                             "give each run a different field (e.g. seed)")
-        seen[n] = i
-    for i, (_, cfg) in enumerate(runs):
-        res = _resources(cfg, resources)  # fail before anything runs
-        if res.get("num_gpus", 0) and address is None and not _ray_joined() and \
-                not _has_cuda():
-            # a new local Ray would wait for a GPU forever
-            raise ValueError(f"sweep: run {i} asks for a GPU (device {cfg.device!r}), but "
-                             "CUDA is not available on this machine; use device 'cpu' or "
-                             "'auto', or give address= of a Ray cluster with GPUs")
+    names = _run_names(runs)
+    _check_resources(runs, resources, address)
+    # 2. their state: those finished (or failed) in an earlier call are not run again
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     state = _State(root, [(lab, cfg, n) for (lab, cfg), n in zip(runs, names)])
-
-    todo = []
-    for i, r in enumerate(state.runs):
-        run = root / r["name"]
-        old = state.previous.get(r["name"], {})
-        if _complete(run, metrics):
-            r.update(status="done", reused=True, seconds=old.get("seconds"))
-            state.metrics[i] = _read_json(run / METRICS) if metrics else {}
-        elif old.get("status") == "failed" and not retry_failed:
-            r.update(status="failed", error=old.get("error", ""), reused=True)
-        else:
-            todo.append(i)
+    todo = _pending(state, root, metrics, retry_failed)
     state.save()
-
-    if todo and backend != "local":
-        try:
-            import ray  # noqa: F401
-
-            backend = "ray"
-        except ImportError:
-            if address is not None or backend == "ray":
-                raise ImportError("sweep: Ray is not installed (needed for address= and "
-                                  "backend='ray'); install it with "
-                                  f"`{install_command('cluster')}`") from None
-            warnings.warn(f"Ray is not installed ({install_command('cluster')}): running "
-                          f"the sweep's {len(todo)} runs one after another in this process",
-                          stacklevel=2)
-            backend = "local"
-    elif todo and address is not None:
-        raise ValueError("sweep: address= needs backend='ray' (or None)")
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc="sweep", unit="run",
-               disable=not progress)
-    failed = sum(r["status"] == "failed" for r in state.runs)
-    bar.set_postfix(failed=failed)
-
-    def record(i: int, out: dict) -> None:
-        nonlocal failed
-        if out.get("files"):
-            _write_files(root / names[i], out["files"])
-        r = state.runs[i]
-        r.update(status=out["status"], error=out.get("error", ""),
-                 seconds=out.get("seconds"), host=out.get("host"))
-        state.metrics[i] = out.get("metrics", {}) if out["status"] == "done" else {}
-        failed += out["status"] == "failed"
-        state.save()
-        _write_results(root, state)
-        bar.update(1)
-        bar.set_postfix(failed=failed)
-
+    # 3. the rest, on Ray or in this process, each result recorded as it comes
+    backend = _backend(backend, todo, address)
+    record = _Recorder(root, state, names, len(runs) - len(todo), progress)
     try:
         if todo and backend == "local":
             with _StepBoundaryInterrupt() as stop:
@@ -490,8 +444,101 @@ def sweep(configs, out_dir, address: str | None = None, workers: int | None = No
         _write_results(root, state)
         raise
     finally:
-        bar.close()
+        record.bar.close()
     return _write_results(root, state)
+
+
+def _run_names(runs) -> list[str]:
+    """The run folders' names of ``expand``'s runs, refusing two configs of the same run."""
+    if not runs:
+        raise ValueError("sweep: no configs given")
+    names = [run_name(cfg) for _, cfg in runs]
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in seen:
+            raise ValueError(f"sweep: configs {seen[n]} and {i} are the same run ({n}); "
+                             "give each run a different field (e.g. seed)")
+        seen[n] = i
+    return names
+
+
+def _check_resources(runs, resources, address) -> None:
+    """Every run's resources resolve, and none asks a new local Ray for a GPU that this
+    machine does not have (it would wait forever)."""
+    for i, (_, cfg) in enumerate(runs):
+        res = _resources(cfg, resources)
+        if res.get("num_gpus", 0) and address is None and not _ray_joined() and \
+                not _has_cuda():
+            raise ValueError(f"sweep: run {i} asks for a GPU (device {cfg.device!r}), but "
+                             "CUDA is not available on this machine; use device 'cpu' or "
+                             "'auto', or give address= of a Ray cluster with GPUs")
+
+
+def _pending(state: _State, root: Path, metrics: bool, retry_failed: bool) -> list[int]:
+    """Indices of the runs still to do; marks the finished ones (and, unless
+    ``retry_failed``, the failed ones) of an earlier call as reused."""
+    todo = []
+    for i, r in enumerate(state.runs):
+        run = root / r["name"]
+        old = state.previous.get(r["name"], {})
+        if _complete(run, metrics):
+            r.update(status="done", reused=True, seconds=old.get("seconds"))
+            state.metrics[i] = _read_json(run / METRICS) if metrics else {}
+        elif old.get("status") == "failed" and not retry_failed:
+            r.update(status="failed", error=old.get("error", ""), reused=True)
+        else:
+            todo.append(i)
+    return todo
+
+
+def _backend(backend: str | None, todo: list[int], address) -> str | None:
+    """Where the runs go: Ray when asked or installed, else this process (with a
+    warning); refused combinations raise."""
+    if todo and backend != "local":
+        try:
+            import ray  # noqa: F401
+
+            return "ray"
+        except ImportError:
+            if address is not None or backend == "ray":
+                raise ImportError("sweep: Ray is not installed (needed for address= and "
+                                  "backend='ray'); install it with "
+                                  f"`{install_command('cluster')}`") from None
+            warnings.warn(f"Ray is not installed ({install_command('cluster')}): running "
+                          f"the sweep's {len(todo)} runs one after another in this process",
+                          stacklevel=3)
+            return "local"
+    if todo and address is not None:
+        raise ValueError("sweep: address= needs backend='ray' (or None)")
+    return backend
+
+
+class _Recorder:
+    """Records each finished run: its files (``return_files``), its state and metrics,
+    the results table, and the progress bar of runs done and failed."""
+
+    def __init__(self, root: Path, state: _State, names: list[str], done: int,
+                 progress: bool):
+        from tqdm.auto import tqdm
+
+        self.root, self.state, self.names = root, state, names
+        self.bar = tqdm(total=len(names), initial=done, desc="sweep", unit="run",
+                        disable=not progress)
+        self.failed = sum(r["status"] == "failed" for r in state.runs)
+        self.bar.set_postfix(failed=self.failed)
+
+    def __call__(self, i: int, out: dict) -> None:
+        if out.get("files"):
+            _write_files(self.root / self.names[i], out["files"])
+        r = self.state.runs[i]
+        r.update(status=out["status"], error=out.get("error", ""),
+                 seconds=out.get("seconds"), host=out.get("host"))
+        self.state.metrics[i] = out.get("metrics", {}) if out["status"] == "done" else {}
+        self.failed += out["status"] == "failed"
+        self.state.save()
+        _write_results(self.root, self.state)
+        self.bar.update(1)
+        self.bar.set_postfix(failed=self.failed)
 
 
 class _StepBoundaryInterrupt:

@@ -27,17 +27,17 @@ from ..tile.checks import signed_areas, tile_copies
 from ..tile.mesh import TileMesh
 from .tiling import (
     INK,
-    MAX_COPIES,
     TileImage,
+    checked_extent,
     colour_copies,
     copies_meeting,
     copy_colours,
     frame_extent,
     orientation_classes,
-    rings_to_cover,
     shown_maps,
     texture_tensor,
     vertices_array,
+    window_copies,
 )
 
 
@@ -198,48 +198,26 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
         raise ValueError("rings: a patch of whole copies has no frame; expected rings=None "
                          f"with cells, cell_mm or extent, got rings={rings!r}")
     framed = rings is None
+    # 1. the copies: those meeting the frame, or every copy of the rings
     if framed:
-        inner_w = width_mm - 2 * margin_mm
-        inner_h = (width_mm if height_mm is None else height_mm) - 2 * margin_mm
-        if not (inner_w > 0 and inner_h > 0):
+        inner = (width_mm - 2 * margin_mm,
+                 (width_mm if height_mm is None else height_mm) - 2 * margin_mm)
+        if not (inner[0] > 0 and inner[1] > 0):
             raise ValueError(f"margin_mm: expected less than half the page, got {margin_mm}")
-        if extent is None:
-            extent = frame_extent(group, V, phi, (inner_h, inner_w), cells=cells,
-                                  cell_size=cell_mm)
-        xmin, xmax, ymin, ymax = (float(e) for e in extent)
-        if not (xmax > xmin and ymax > ymin and math.isfinite(xmax - xmin + ymax - ymin)):
-            raise ValueError(f"extent: expected xmin < xmax and ymin < ymax, all finite, "
-                             f"got {extent}")
-        rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
-        copies = group.copies_per_cell * (2 * rings + 1) ** 2
-        if copies > MAX_COPIES:
-            raise ValueError(f"the frame needs {rings} rings of lattice cells, {copies} "
-                             f"copies of the tile (at most {MAX_COPIES}): choose fewer cells, "
-                             "a larger cell_mm or a smaller page")
-    canonical = tile_copies(group, V, rings)
-    if framed:
-        canonical = canonical[copies_meeting(group, V, canonical, phi,
-                                             (xmin, xmax, ymin, ymax))]
+        canonical, extent = _frame_copies(group, V, phi, inner, cells, cell_mm, extent)
+    else:
+        canonical = tile_copies(group, V, rings)
     maps = shown_maps(canonical, phi)
-    tints = copy_colours(canonical, colouring, palette, seed, group=group)
-    labels = orientation_classes(maps)
-    colours = colour_copies(group, V, canonical, "proper" if colouring == "proper" else
-                            "orientation" if colouring == "orientation" else "none")
     P = V[mesh.boundary_loop]
     polys = np.einsum("kij,bj->kbi", maps[:, :, :2], P) + maps[:, None, :, 2]
+    # 2. the page: the frame's extent fitted into it, or the patch's copies
     if framed:
-        k = inner_w / (xmax - xmin)  # the extent is fitted into the frame (square units)
-        k = min(k, inner_h / (ymax - ymin))
-        lo, hi = np.array([xmin, ymin]), np.array([xmax, ymax])
-        height_mm = inner_h + 2 * margin_mm
+        page, height_mm = _frame_page(extent, inner, margin_mm)
+        what = f"a {_fmt(width_mm)} x {_fmt(height_mm)} mm frame"
     else:
-        lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
-        k = (width_mm - 2 * margin_mm) / float(hi[0] - lo[0])
-        height_mm = k * float(hi[1] - lo[1]) + 2 * margin_mm
-    # shown frame (y up) -> page (mm, y down)
-    page = np.array([[k, 0, margin_mm - k * lo[0]], [0, -k, margin_mm + k * hi[1]], [0, 0, 1]])
-    what = (f"a {_fmt(width_mm)} x {_fmt(height_mm)} mm frame" if framed
-            else f"{rings} rings")
+        page, height_mm = _patch_page(polys, width_mm, margin_mm)
+        what = f"{rings} rings"
+    # 3. the SVG: definitions (frame clip, picture, one clip per copy), pictures, outlines
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink" '
@@ -248,39 +226,110 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
         f"<title>escherkit tiling, group {group.name} ({group.iuc}), {len(maps)} copies, "
         f"{what}</title>",
     ]
-    with_picture = tile_png is not None
-    defs = []
-    if framed:
-        defs.append(f'<clipPath id="frame" clipPathUnits="userSpaceOnUse"><rect '
-                    f'x="{_fmt(margin_mm)}" y="{_fmt(margin_mm)}" width="{_fmt(inner_w)}" '
-                    f'height="{_fmt(inner_h)}"/></clipPath>')
-    if with_picture:
-        data, (iw, ih), (ex0, ex1, ey0, ey1) = _embedded_png(tile_png, V, tile_extent)
-        href = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
-        # picture pixels (u right, w down) -> tile frame
-        pic = np.array([[(ex1 - ex0) / iw, 0, ex0], [0, -(ey1 - ey0) / ih, ey1], [0, 0, 1]])
-        defs.append(f'<image id="tile-picture" width="{iw}" height="{ih}" '
-                    f'preserveAspectRatio="none" href="{href}" xlink:href="{href}"/>')
-        for i in range(len(maps)):
-            defs.append(f'<clipPath id="clip-{i}" clipPathUnits="userSpaceOnUse">'
-                        f'<use href="#outline-{i}" xlink:href="#outline-{i}"/></clipPath>')
+    picture = None if tile_png is None else _embedded_png(tile_png, V, tile_extent)
+    defs = _svg_defs(len(maps), picture, (margin_mm, *inner) if framed else None)
     if defs:
         out += ["<defs>", *defs, "</defs>"]
     if framed:
         out.append('<g id="frame-content" clip-path="url(#frame)">')
-    if with_picture:
-        out.append('<g id="pictures">')
-        for i, g in enumerate(maps):
-            M = page @ np.r_[g, [[0, 0, 1]]] @ pic
-            mat = " ".join(f"{x + 0.0:.9g}" for x in
-                           (M[0, 0], M[1, 0], M[0, 1], M[1, 1], M[0, 2], M[1, 2]))
-            out.append(f'<g clip-path="url(#clip-{i})"><use href="#tile-picture" '
-                       f'xlink:href="#tile-picture" transform="matrix({mat})"/></g>')
+    if picture is not None:
+        out += _svg_pictures(maps, page, picture)
+    tints = copy_colours(canonical, colouring, palette, seed, group=group)
+    classes = (orientation_classes(maps), colour_copies(
+        group, V, canonical, colouring if colouring in ("proper", "orientation") else "none"))
+    out += _svg_outlines(polys, page, tints, classes, colouring, picture is not None,
+                         stroke_mm)
+    if framed:
         out.append("</g>")
-    out.append(f'<g id="outlines" stroke="{INK}" stroke-width="{_fmt(stroke_mm)}" '
-               'stroke-linejoin="round">')
+    out.append("</svg>")
+    with atomic_open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+    return Path(path)
+
+
+def _frame_copies(group: GroupSpec, V: np.ndarray, phi: float, inner, cells, cell_mm,
+                  extent):
+    """The canonical maps of the copies that meet a frame of ``inner`` (width, height) mm
+    (window ``extent``, by default from ``cells`` or ``cell_mm``), and that window."""
+    if extent is None:
+        extent = frame_extent(group, V, phi, inner[::-1], cells=cells, cell_size=cell_mm)
+    extent = checked_extent(extent)
+    canonical = window_copies(group, V, phi, extent, advice="fewer cells, a larger cell_mm "
+                              "or a smaller page")
+    return canonical[copies_meeting(group, V, canonical, phi, extent)], extent
+
+
+def _frame_page(extent, inner, margin_mm: float):
+    """(3, 3) map from the shown frame (y up) to the page (mm, y down) that fits the
+    window ``extent`` into the ``inner`` (width, height) mm inside the margin; the page
+    height in mm."""
+    xmin, xmax, ymin, ymax = extent
+    k = min(inner[0] / (xmax - xmin), inner[1] / (ymax - ymin))  # square units
+    return _page_map(k, np.array([xmin, ymin]), np.array([xmax, ymax]), margin_mm), \
+        inner[1] + 2 * margin_mm
+
+
+def _patch_page(polys: np.ndarray, width_mm: float, margin_mm: float):
+    """(3, 3) map from the shown frame to a page ``width_mm`` wide that holds the copies
+    ``polys`` (K, b, 2) inside the margin; the page height in mm."""
+    lo, hi = polys.reshape(-1, 2).min(axis=0), polys.reshape(-1, 2).max(axis=0)
+    k = (width_mm - 2 * margin_mm) / float(hi[0] - lo[0])
+    return _page_map(k, lo, hi, margin_mm), k * float(hi[1] - lo[1]) + 2 * margin_mm
+
+
+def _page_map(k: float, lo, hi, margin_mm: float) -> np.ndarray:
+    """Shown frame (y up) -> page (mm, y down): ``k`` mm per unit, the box ``lo``-``hi``
+    from the margin's corner."""
+    return np.array([[k, 0, margin_mm - k * lo[0]], [0, -k, margin_mm + k * hi[1]],
+                     [0, 0, 1]])
+
+
+def _svg_defs(n_copies: int, picture, frame) -> list[str]:
+    """The ``<defs>`` lines: the frame's clip (``frame`` = (margin, width, height) mm, or
+    None for a patch), the embedded picture and one clip per copy (with a picture)."""
+    defs = []
+    if frame is not None:
+        m, w, h = frame
+        defs.append(f'<clipPath id="frame" clipPathUnits="userSpaceOnUse"><rect '
+                    f'x="{_fmt(m)}" y="{_fmt(m)}" width="{_fmt(w)}" '
+                    f'height="{_fmt(h)}"/></clipPath>')
+    if picture is not None:
+        data, (iw, ih), _ = picture
+        href = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+        defs.append(f'<image id="tile-picture" width="{iw}" height="{ih}" '
+                    f'preserveAspectRatio="none" href="{href}" xlink:href="{href}"/>')
+        for i in range(n_copies):
+            defs.append(f'<clipPath id="clip-{i}" clipPathUnits="userSpaceOnUse">'
+                        f'<use href="#outline-{i}" xlink:href="#outline-{i}"/></clipPath>')
+    return defs
+
+
+def _svg_pictures(maps: np.ndarray, page: np.ndarray, picture) -> list[str]:
+    """One ``<use>`` of the embedded picture per copy, through the copy's map from picture
+    pixels to the page, clipped by the copy's outline."""
+    _, (iw, ih), (ex0, ex1, ey0, ey1) = picture
+    # picture pixels (u right, w down) -> tile frame
+    pic = np.array([[(ex1 - ex0) / iw, 0, ex0], [0, -(ey1 - ey0) / ih, ey1], [0, 0, 1]])
+    out = ['<g id="pictures">']
+    for i, g in enumerate(maps):
+        M = page @ np.r_[g, [[0, 0, 1]]] @ pic
+        mat = " ".join(f"{x + 0.0:.9g}" for x in
+                       (M[0, 0], M[1, 0], M[0, 1], M[1, 1], M[0, 2], M[1, 2]))
+        out.append(f'<g clip-path="url(#clip-{i})"><use href="#tile-picture" '
+                   f'xlink:href="#tile-picture" transform="matrix({mat})"/></g>')
+    out.append("</g>")
+    return out
+
+
+def _svg_outlines(polys: np.ndarray, page: np.ndarray, tints, classes, colouring: str,
+                  with_picture: bool, stroke_mm: float) -> list[str]:
+    """One ``<path>`` per copy: its outline on the page, its tint (multiplying the picture
+    when there is one) and its classes (``classes`` = (orientation, colour) per copy)."""
     from matplotlib.colors import to_hex
 
+    labels, colours = classes
+    out = [f'<g id="outlines" stroke="{INK}" stroke-width="{_fmt(stroke_mm)}" '
+           'stroke-linejoin="round">']
     for i, Q in enumerate(polys):
         Qp = Q @ page[:2, :2].T + page[:2, 2]
         if colouring == "none":
@@ -293,12 +342,7 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
                    f'colour-{colours[i]}" {fill} '
                    f'd="{_path_d(Qp)}"/>')
     out.append("</g>")
-    if framed:
-        out.append("</g>")
-    out.append("</svg>")
-    with atomic_open(path, "w") as f:
-        f.write("\n".join(out) + "\n")
-    return Path(path)
+    return out
 
 
 # ------------------------------------------------------------------------------- OBJ

@@ -814,6 +814,44 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     group = get_group(group)
     V = vertices_array(mesh, V, group)
     tex = texture_tensor(texture)
+    H, W = _image_size(size)
+    if dtype not in ("float32", "uint8"):
+        raise ValueError(f"dtype: expected 'float32' or 'uint8', got {dtype!r}")
+    phi = float(phi)
+    # 1. window and copies
+    if extent is None:
+        extent = frame_extent(group, V, phi, (H, W), cells=cells, cell_size=cell_size)
+    extent = checked_extent(extent)
+    canonical = window_copies(group, V, phi, extent, rings)
+    maps = shown_maps(canonical, phi)
+    tints = copy_colours(canonical, colouring, palette, seed, group=group)
+    # 2. the tile once, at the output's scale
+    xmin, xmax, ymin, ymax = extent
+    ppu = min(W / (xmax - xmin), H / (ymax - ymin))
+    width = max(1.5, min(H, W) / 500) if outline_width is None else float(outline_width)
+    tile = render_tile_image(mesh, V, tex, ppu, pad=int(math.ceil(width)) + 3,
+                             band=width + 2.0)
+    stack, nd = _tile_channels(tile, width, outline, colouring != "none")
+    # 3. every copy placed, tinted and outlined
+    num, weight, ink_acc, placed = _place_copies(stack, nd, tile, V, maps, tints, extent,
+                                                 (H, W), width, colouring == "none")
+    if outline:
+        ink = torch.as_tensor(_rgb(outline_colour), dtype=torch.float32)[:, None, None]
+        num.addcmul_(ink, ink_acc)
+    # 4. exact coverage of the union of the copies (their shared sides cancel), paper
+    #    where no copy reaches; inside, colours are the resampled copies' weighted mean
+    cov = _union_coverage(mesh, placed, H, W)
+    paper = torch.as_tensor(_rgb(background), dtype=torch.float32)[:, None, None]
+    mean = torch.where(weight > 1e-4, num / weight.clamp(min=1e-4), paper)
+    image = cov * mean + (1 - cov) * paper
+    image = image.clamp(0, 1).permute(1, 2, 0).contiguous().numpy()
+    if dtype == "uint8":
+        return np.round(image * 255).astype(np.uint8)
+    return image
+
+
+def _image_size(size) -> tuple[int, int]:
+    """``size`` (an int or (H, W)) as (H, W), at most ``MAX_PIXELS`` pixels."""
     H, W = (size, size) if np.ndim(size) == 0 else tuple(size)
     if not all(isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s > 0
                for s in (H, W)):
@@ -821,46 +859,67 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     if H * W > MAX_PIXELS:
         raise ValueError(f"size: expected at most {MAX_PIXELS} pixels (8192 x 8192), got "
                          f"{H} x {W}")
-    if dtype not in ("float32", "uint8"):
-        raise ValueError(f"dtype: expected 'float32' or 'uint8', got {dtype!r}")
-    phi = float(phi)
-    # 1. window and copies
-    if extent is None:
-        extent = frame_extent(group, V, phi, (H, W), cells=cells, cell_size=cell_size)
+    return H, W
+
+
+def checked_extent(extent) -> tuple[float, float, float, float]:
+    """``extent`` as four finite floats with ``xmin < xmax`` and ``ymin < ymax``."""
     xmin, xmax, ymin, ymax = (float(e) for e in extent)
     if not (xmax > xmin and ymax > ymin) or not all(
             math.isfinite(e) for e in (xmin, xmax, ymin, ymax)):
         raise ValueError(f"extent: expected xmin < xmax and ymin < ymax, all finite, got "
                          f"{extent}")
-    ppu = min(W / (xmax - xmin), H / (ymax - ymin))
+    return xmin, xmax, ymin, ymax
+
+
+def window_copies(group: GroupSpec, V: np.ndarray, phi: float, extent, rings=None,
+                  advice: str = "a smaller extent, fewer rings or a less elongated size"
+                  ) -> np.ndarray:
+    """The canonical maps (K, 2, 3) of ``rings`` rings of copies (default: enough to cover
+    the window ``extent`` of the shown frame), at most ``MAX_COPIES`` (else a ValueError
+    that suggests ``advice``)."""
     if rings is None:
-        rings = rings_to_cover(group, V, (xmin, xmax, ymin, ymax), phi)
+        rings = rings_to_cover(group, V, extent, phi)
     if isinstance(rings, bool) or not isinstance(rings, (int, np.integer)) or rings < 0:
         raise ValueError(f"rings: expected an int >= 0, got {rings!r}")
     copies = group.copies_per_cell * (2 * int(rings) + 1) ** 2
     if copies > MAX_COPIES:
         raise ValueError(f"the window needs {rings} rings of lattice cells, {copies} copies "
-                         f"of the tile (at most {MAX_COPIES}): choose a smaller extent, fewer "
-                         "rings or a less elongated size")
-    canonical = tile_copies(group, V, rings)
-    maps = shown_maps(canonical, phi)
-    tints = copy_colours(canonical, colouring, palette, seed, group=group)
-    # 2. the tile once
-    width = max(1.5, min(H, W) / 500) if outline_width is None else float(outline_width)
-    tile = render_tile_image(mesh, V, tex, ppu, pad=int(math.ceil(width)) + 3,
-                             band=width + 2.0)
-    h, w = tile.shape
-    # premultiplied channels in the tile frame: drawing (outline cut out), alpha, outline
+                         f"of the tile (at most {MAX_COPIES}): choose {advice}")
+    return tile_copies(group, V, rings)
+
+
+def _tile_channels(tile: TileImage, width: float, outline: bool, tinted: bool):
+    """(1, c, h, w) premultiplied channels of the tile image to resample per copy - the
+    drawing (luminance when ``tinted``; the outline cut out), alpha, and the outline's
+    ink when ``outline`` - and the drawing's channel count."""
     stroke = (0.5 * width + 0.5 - tile.distance).clamp(0, 1) if outline else None
     drawing = tile.colour
-    if colouring != "none" and drawing.shape[0] == 3:
+    if tinted and drawing.shape[0] == 3:
         drawing = (torch.tensor([0.299, 0.587, 0.114])[:, None, None] * drawing).sum(
             0, keepdim=True)
     if outline:
         drawing = drawing * (1 - stroke)
     channels = [drawing, tile.alpha] + ([stroke * tile.alpha] if outline else [])
-    stack = torch.cat(channels)[None]
-    nd = drawing.shape[0]
+    return torch.cat(channels)[None], drawing.shape[0]
+
+
+def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, extent, hw,
+                  width: float, untinted: bool):
+    """Resample the tile's channels ``stack`` onto every copy's box in the output.
+
+    Each copy ``k`` is placed by the inverse of its shown map ``maps[k]`` (bilinear, over
+    the copy's bounding box grown by ``width`` pixels) and tinted by ``tints[k]`` (or
+    keeps the drawing's colour when ``untinted``).  Returns the sums over the copies of
+    the tinted premultiplied colour (3, H, W), of the coverage (1, H, W) and of the
+    outline ink (1, H, W) (None without an outline channel), and the placed copies
+    ``(copy_px, reflected)`` for :func:`_union_coverage`.
+    """
+    H, W = hw
+    xmin, xmax, ymin, ymax = extent
+    ppu = min(W / (xmax - xmin), H / (ymax - ymin))
+    h, w = tile.shape
+    outline = stack.shape[1] > nd + 1
     num = torch.zeros(3, H, W)
     weight = torch.zeros(1, H, W)
     ink_acc = torch.zeros(1, H, W) if outline else None
@@ -883,7 +942,6 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         if c1 <= c0 or r1 <= r0:
             continue
         placed.append((copy_px, np.linalg.det(g[:, :2]) < 0))
-        # 3. resample the premultiplied channels over the copy's box
         inv = np.eye(3)
         inv[:2, :2] = g[:, :2].T
         inv[:2, 2] = -g[:, :2].T @ g[:, 2]
@@ -891,7 +949,7 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         grid = (xs[c0:c1, None] * M[0]) + (ys[r0:r1, None, None] * M[1] + M[2])
         s = F.grid_sample(stack, grid[None], mode="bilinear", padding_mode="zeros",
                           align_corners=False)[0]
-        if colouring == "none":
+        if untinted:
             num[:, r0:r1, c0:c1] += s[:3] if nd == 3 else s[:1]
         else:
             tint = torch.as_tensor(tints[k], dtype=torch.float32)[:, None, None]
@@ -899,19 +957,7 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
         weight[:, r0:r1, c0:c1] += s[nd:nd + 1]
         if outline:
             ink_acc[:, r0:r1, c0:c1] += s[nd + 1:nd + 2]
-    if outline:
-        ink = torch.as_tensor(_rgb(outline_colour), dtype=torch.float32)[:, None, None]
-        num.addcmul_(ink, ink_acc)
-    # 4. exact coverage of the union of the copies (their shared sides cancel), paper
-    #    where no copy reaches; inside, colours are the resampled copies' weighted mean
-    cov = _union_coverage(mesh, placed, H, W)
-    paper = torch.as_tensor(_rgb(background), dtype=torch.float32)[:, None, None]
-    mean = torch.where(weight > 1e-4, num / weight.clamp(min=1e-4), paper)
-    image = cov * mean + (1 - cov) * paper
-    image = image.clamp(0, 1).permute(1, 2, 0).contiguous().numpy()
-    if dtype == "uint8":
-        return np.round(image * 255).astype(np.uint8)
-    return image
+    return num, weight, ink_acc, placed
 
 
 # ------------------------------------------------------------------------- matplotlib
@@ -987,11 +1033,8 @@ def plot_tiling(ax, mesh: TileMesh, group: GroupSpec | str, V=None, rings: int =
 
     Parameters
     ----------
-    ax : matplotlib Axes
-    mesh : TileMesh
-    group : GroupSpec or str
-    V : (n, 2) array or tensor, optional
-        The tile; the mesh's rest positions when left out.
+    ax, mesh, group, V
+        As in :func:`plot_tile`.
     rings : int
         Rings of lattice cells (:func:`escherkit.tile_copies`).
     colouring : {"proper", "orientation", "random", "none"}
