@@ -104,6 +104,32 @@ def test_gradient_matches_finite_differences(name):
     assert torch.autograd.gradcheck(lambda t: emb(t), (theta,), eps=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("name", ["333", "4*2"])  # complex form, real form
+def test_batched_gradient_is_the_gradients_of_its_columns(name):
+    """``Factorization.gradient`` with k cotangents (2n, k) is k gradients from one
+    solve; with unit cotangents it is the Jacobian dx/dw, checked by finite differences."""
+    mesh = ek.make_mesh(name, 4)
+    system = ek.OrbifoldTutte(mesh, name).system
+    rng = np.random.default_rng(0)
+    w = rng.uniform(0.1, 0.9, mesh.n_edges)
+    factors = system.factorize(w)
+    x = factors.solve()
+    G = rng.standard_normal((len(x), 3))
+    batched = factors.gradient(x, G)
+    assert batched.shape == (mesh.n_edges, 3)
+    for j in range(3):
+        np.testing.assert_allclose(batched[:, j], factors.gradient(x, G[:, j]), rtol=1e-12,
+                                   atol=1e-14)
+    e, h = 5, 1e-6
+    dw = np.zeros(mesh.n_edges)
+    dw[e] = h
+    fd = (system.factorize(w + dw).solve() - system.factorize(w - dw).solve()) / (2 * h)
+    rows = np.argsort(-np.abs(fd))[:8]  # the coordinates that edge e moves most
+    assert np.abs(fd[rows]).min() > 1e-4
+    J = factors.gradient(x, np.eye(len(x))[:, rows])  # those rows of dx/dw
+    np.testing.assert_allclose(J[e], fd[rows], rtol=1e-6, atol=1e-9)
+
+
 def test_gradient_through_symmetric_laplacian():
     mesh = ek.make_mesh("o", 4)
     emb = ek.OrbifoldTutte(mesh, "o", laplacian="symmetric")

@@ -143,7 +143,7 @@ def test_a_long_thin_tile_is_checked_with_only_the_copies_over_its_window(monkey
     V = ek.OrbifoldTutte(mesh, "xx")(ek.random_theta(mesh, 1.0, 3)).detach().numpy() @ A.T
     r = ek.check_tile(mesh, g, V)
     assert r.ok and 0 < r.n_copies < 100 and not r.copies_capped, r
-    P = checks.outline(mesh, V)
+    P = checks.tile_outline(mesh, V)
     lo, hi = np.split(np.array(box_around(V, g)), 2)
     maps = checks._copies_over(g, V, P, lo, hi)
     assert 100 < len(maps) < 20_000
@@ -319,3 +319,18 @@ def test_a_tile_with_collapsed_triangles_is_judged_not_raised():
         theta = torch.as_tensor(np.where(d @ [np.cos(a), np.sin(a)] > 0, 30.0, -30.0))
         r = ek.check_tile(m, g, emb(theta).detach())
         assert not r.ok and r.min_area_ratio < MIN_AREA_RATIO and r.measured, str(r)
+
+
+def test_old_outline_name_warns_and_gives_the_tile_outline():
+    """``checks.outline`` (it hid the module ``escherkit.fit.outline``) is now
+    ``tile_outline``; the old name still works for one release, with a warning."""
+    import escherkit.tile.checks as checks
+
+    mesh = ek.make_mesh("442", 6)
+    V = ek.OrbifoldTutte(mesh, "442")(ek.random_theta(mesh, 1.0, 1)).detach().numpy()
+    P = checks.tile_outline(mesh, V)
+    area = 0.5 * np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
+    assert P.shape == (len(mesh.boundary_loop), 2)
+    assert area == pytest.approx(ek.get_group("442").area, rel=1e-9)  # counter-clockwise
+    with pytest.warns(DeprecationWarning, match="use tile_outline"):
+        assert np.array_equal(checks.outline(mesh, V), P)

@@ -181,7 +181,7 @@ class TiledImageResult:
     """
 
     image: np.ndarray
-    target: object
+    target: ImageTargetGuidance
     history: list = field(default_factory=list)
     shift: tuple[int, int] = (0, 0)
     grid: int = 5

@@ -49,10 +49,12 @@ from .._optional import MissingExtraError, require
 from ..fit.optimize import OptimizeConfig, TileOptimizer
 from ..fit.outline import picture_outline, procrustes_align
 from ..fit.outline import procrustes_distance as _pd
+from ..groups import GroupSpec
 from ..groups.lattice import lattice_params_from_matrix
 from ..guidance.image_target import Picture, load_picture
 from ..pictures.tiling import render_tile_image
 from ..tile.checks import check_tile, signed_areas
+from ..tile.mesh import TileMesh
 from ..tile.quality import colour_error, mesh_quality, sliver_share, texture_stretch
 
 __all__ = [
@@ -70,7 +72,7 @@ EVAL_BACKGROUNDS = (0.0, 0.5, 1.0)
 
 
 # ------------------------------------------------------------------------------ validity
-def validity(mesh, group, V) -> dict:
+def validity(mesh: TileMesh, group: GroupSpec | str, V) -> dict:
     """Folded triangles, overlap and gap of the tiling, and the verdict.
 
     Returns ``{"valid": bool, "flipped": int, "overlap": float, "gap": float,
@@ -308,7 +310,7 @@ def clip_score(images: torch.Tensor, prompt: str, model, tokenizer) -> float:
 
 
 # ------------------------------------------------------------------------ whole tile
-def tile_render(mesh, V, texture, size: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
+def tile_render(mesh: TileMesh, V, texture, size: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
     """The textured tile framed in a ``size`` square: straight colour (C, H, W) and alpha
     (1, H, W), float32 (the tile's own frame, no rotation; :func:`render_tile_image`)."""
 

@@ -286,7 +286,7 @@ def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = 
                      "(or pass a guidance object)")
 
 
-def split_faces(mesh, k: int) -> list[np.ndarray]:
+def split_faces(mesh: TileMesh, k: int) -> list[np.ndarray]:
     """Cut the mesh's faces into ``k`` sub-tiles: angular sectors about the centroid."""
     if k == 1:
         return [np.arange(len(mesh.faces))]
@@ -297,7 +297,7 @@ def split_faces(mesh, k: int) -> list[np.ndarray]:
     return [np.nonzero(part == j)[0] for j in range(k)]
 
 
-def symmetry_maps(group) -> np.ndarray:
+def symmetry_maps(group: GroupSpec | str) -> np.ndarray:
     """(c,2,3) the group elements that fix the group's most symmetric point (the copies
     shown together for internal symmetry): the cone point or mirror corner with the most
     copies around it (n, or 2n for a mirror corner), else a point of a mirror side."""
@@ -679,9 +679,10 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
                           _potential(opt.embedding).get("potential"))
 
 
-def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: float,
-              texture: np.ndarray, params: dict, history: list, summary: dict,
-              tiling_size: int = 1024, report: TileReport | None = None,
+def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
+              group: GroupSpec, phi: float, texture: np.ndarray, params: dict,
+              history: list, summary: dict, tiling_size: int = 1024,
+              report: TileReport | None = None,
               note: str = "saving the results", colouring: str = "proper") -> TileReport:
     """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
     mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
@@ -722,7 +723,7 @@ def write_run(run_dir, config: OptimizeConfig, mesh, V: np.ndarray, group, phi: 
     return report
 
 
-def tile_picture(mesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:
+def tile_picture(mesh: TileMesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:
     """(size, size, 4) RGBA float image (straight colour) of the textured tile ``V``
     (``mesh.uv`` into ``texture`` (C, H, W)), turned by ``phi``, transparent around it:
     :func:`escherkit.pictures.tiling.render_tile_image` in a square."""

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .._optional import require
-from ..groups import group_names
+from ..groups import GroupSpec, group_names
 from ..pictures.export import save_png, save_stl, save_tiling_svg
 from ..pictures.tiling import (
     COLOURINGS,
@@ -102,7 +102,7 @@ class TileEditor:
     shown tile.  :attr:`widget` is the ipywidgets box (built when first shown).
     """
 
-    def __init__(self, group="442", resolution: int = 16, per_side: int = 2,
+    def __init__(self, group: GroupSpec | str = "442", resolution: int = 16, per_side: int = 2,
                  interior: int = 0, lattice: bool = True, colouring: str = "proper",
                  show_mesh: bool = True, folder="runs/editor", size: int = 360):
         if colouring not in COLOURINGS:
@@ -191,7 +191,7 @@ class TileEditor:
         self._show(self.shaper.state)
         self._say(f"group {self.shaper.base.name}: reset to its basic tile")
 
-    def set_group(self, group, resolution: int | None = None) -> None:
+    def set_group(self, group: GroupSpec | str, resolution: int | None = None) -> None:
         """Start from the basic tile of another group (or mesh resolution); undoable."""
         shaper = TileShaper(group, self.shaper.resolution if resolution is None
                             else resolution, **self._options)

@@ -51,6 +51,7 @@ from ..tile.checks import check_tile
 from ..tile.embedding import (
     OrbifoldTutte,
     circulation_matrix,
+    one_blas_thread,
     smooth_abs_width,
     weight_range_bounds,
 )
@@ -142,33 +143,18 @@ class DragResult:
     history: list = field(default_factory=list)
 
 
-_BLAS_LIBS = None
-
-
 @contextlib.contextmanager
 def serial():
     """Torch and the BLAS on one thread inside: the fit's arrays are small (a 2m x E
     Jacobian), and threads only add synchronisation, which on a busy machine costs many
     times the work (measured: 145 ms instead of 15 ms per drag update)."""
-    global _BLAS_LIBS
-    if _BLAS_LIBS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:
-            _BLAS_LIBS = ()
-        else:
-            _BLAS_LIBS = tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
-    saved = [lib.get_num_threads() for lib in _BLAS_LIBS]
-    threads = torch.get_num_threads()
-    try:
-        for lib in _BLAS_LIBS:
-            lib.set_num_threads(1)
+    with one_blas_thread():
+        threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        yield
-    finally:
-        torch.set_num_threads(threads)
-        for lib, n in zip(_BLAS_LIBS, saved):
-            lib.set_num_threads(n)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(threads)
 
 
 def _check_target(target) -> np.ndarray:
@@ -204,8 +190,8 @@ class TileShaper:
         Weight of the handles that a drag holds in place.
     """
 
-    def __init__(self, group, resolution: int = 16, per_side: int = 2, interior: int = 0,
-                 lattice: bool = True, weight_range=EDITOR_WEIGHT_RANGE,
+    def __init__(self, group: GroupSpec | str, resolution: int = 16, per_side: int = 2,
+                 interior: int = 0, lattice: bool = True, weight_range=EDITOR_WEIGHT_RANGE,
                  hold: float = HOLD_WEIGHT, laplacian: str = "auto"):
         if not isinstance(group, (str, GroupSpec)):
             raise ValueError(f"group: expected a group name or GroupSpec, got "
@@ -453,23 +439,12 @@ class TileShaper:
     def _jacobian(self, factors, x, Vc, lattice, theta, potential, verts) -> np.ndarray:
         """(2m, P) derivative of the handles' positions ``V[verts]`` (x, y interleaved)
         by the parameters (theta, potential, lattice)."""
-        s = self.system
         m = len(verts)
         cols = np.arange(m)
-        if s.complex is None:
-            G = np.zeros((2 * s.n, 2 * m))
-            G[2 * verts, 2 * cols] = 1.0
-            G[2 * verts + 1, 2 * cols + 1] = 1.0
-            lam = factors._solve(G, trans="T")
-            Jw = -(s.coef_t @ (lam[s.rows] * x[s.cols][:, None])).T
-        else:
-            c = s.complex
-            G = np.zeros((s.n, 2 * m), dtype=np.complex128)
-            G[verts, 2 * cols] = 1.0
-            G[verts, 2 * cols + 1] = 1.0j
-            lam = factors._solve(G, trans="H")
-            z = x[0::2] + 1j * x[1::2]
-            Jw = -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]])[:, None])).real.T
+        G = np.zeros((2 * self.system.n, 2 * m))  # unit cotangents: x and y of each handle
+        G[2 * verts, 2 * cols] = 1.0
+        G[2 * verts + 1, 2 * cols + 1] = 1.0
+        Jw = factors.gradient(x, G).T                                  # (2m, E) = dV/dw
         Jc = self._weight_chain(np.ascontiguousarray(Jw), theta, potential)
         if not self.lattice_on:
             return Jc

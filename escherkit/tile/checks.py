@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 import weakref
 from dataclasses import dataclass
 
@@ -65,9 +66,17 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
     return maps
 
 
-def outline(mesh: TileMesh, V) -> np.ndarray:
+def tile_outline(mesh: TileMesh, V) -> np.ndarray:
     """(b,2) boundary polygon of the tile at positions V, counter-clockwise."""
     return as_numpy(V)[mesh.boundary_loop]
+
+
+def outline(mesh: TileMesh, V) -> np.ndarray:
+    """Deprecated name of :func:`tile_outline` (it hid the module
+    :mod:`escherkit.fit.outline`); warns, and goes in the next release."""
+    warnings.warn("escherkit.tile.checks.outline is deprecated; use tile_outline",
+                  DeprecationWarning, stacklevel=2)
+    return tile_outline(mesh, V)
 
 
 def tiling_overlap_gap(polygons, window) -> tuple[float, float]:
@@ -489,7 +498,7 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
     system = tutte_system(mesh, group.base)
     residual = system.boundary_residual(_gauge_fixed(system, canonical))
     c = V.mean(axis=0)
-    P = outline(mesh, V) - c          # everything below is measured about the centroid
+    P = tile_outline(mesh, V) - c          # everything below is measured about the centroid
     simple = _is_simple(P, float(areas.sum()))
     size = float(np.ptp(canonical, axis=0).max())
     defects, sensitivity, target = _angle_defects(mesh, group, V)
@@ -517,7 +526,7 @@ def check_tile(mesh: TileMesh, group: GroupSpec | str, V, maps=None,
                       note=note)
 
 
-def _measure(mesh, group, V, P, c, maps):
+def _measure(mesh: TileMesh, group: GroupSpec, V, P, c, maps):
     """``(overlap, gap, n_copies, window, note)`` of the tiling's copies (``maps``, or the
     group's own when None) over a window around the tile (see :func:`check_tile`)."""
     own = maps is None

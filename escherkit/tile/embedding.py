@@ -658,9 +658,14 @@ def _serial_blas(size: int):
     resolution 60 and 10 s instead of 0.85 s at 160 (one thread: about the time it takes
     unloaded).  One thread also keeps the numbers independent of the BLAS's threads.
     """
+    return one_blas_thread() if size >= SERIAL_BLAS_MIN else contextlib.nullcontext()
+
+
+def one_blas_thread():
+    """Context in which the loaded BLAS libraries run on one thread (their thread counts
+    restored after; a no-op without threadpoolctl).  Shared with the editor's fit
+    (:func:`escherkit.studio.shaping.serial`)."""
     global _BLAS
-    if size < SERIAL_BLAS_MIN:
-        return contextlib.nullcontext()
     if _BLAS is None:
         try:
             from threadpoolctl import ThreadpoolController
@@ -725,6 +730,8 @@ class Factorization:
     ``solve()`` -> x (2n,) interleaved; ``gradient(x, g)`` -> dL/dw (E,) given
     g = dL/dx (2n,): one adjoint solve ``A^T lambda = g``, then
     ``dL/dw_e = -lambda^T (dA/dw_e) x`` (for the complex form ``A^H`` and the real part).
+    ``g`` (2n, k) gives k such gradients (E, k) from one solve with k right-hand sides:
+    with unit vectors, rows of the Jacobian ``dx/dw`` (the editor's handle fit).
     The fill-reducing ordering P depends only on the sparsity pattern: it is computed once
     per system (:meth:`TutteSystem.fill_ordering`); every factorisation assembles
     ``P A P^T`` directly (one gather of the non-zeros) and factorises it as it is, so
@@ -754,15 +761,17 @@ class Factorization:
         return np.stack([z.real, z.imag], axis=1).ravel()
 
     def gradient(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """dL/dw (E,) for g = dL/dx (2n,), or (E, k) for k cotangents g (2n, k)."""
         s = self.system
+        cols = (slice(None),) if g.ndim == 1 else (slice(None), None)
         if s.complex is None:
             lam = self._solve(g, trans="T")
-            return -(s.coef_t @ (lam[s.rows] * x[s.cols]))
+            return -(s.coef_t @ (lam[s.rows] * x[s.cols][cols]))
         c = s.complex
         lam = self._solve(g[0::2] + 1j * g[1::2], trans="H")
         z = x[0::2] + 1j * x[1::2]
         # dL = Re(conj(g) dz), dz = -A^-1 dA z  =>  dL/dw_e = -Re(lambda^H A_e z)
-        return -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]]))).real
+        return -(c["coef_h"] @ (lam[c["rows"]] * np.conj(z[c["cols"]])[cols])).real
 
 
 _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
