@@ -127,12 +127,17 @@ def test_the_saved_mesh_is_cleaner_than_the_fit_and_stays_valid(target, group):
     saved = prepare_tile(fit, load_picture(target))
     q = saved.quality
     assert saved.report.ok and not saved.notes
-    assert q["slivers"] <= min(before["slivers"], 0.1)
+    assert saved.mesh.remeshed  # re-triangulated (tile.remesh), not the regular mesh
+    assert q["slivers"] <= min(before["slivers"], 0.01)
     assert q["smallest_angle_degrees"] >= before["smallest_angle_degrees"]
-    assert q["stretch"] <= 2.0 and q["stretch_above_4"] <= 0.05
-    # the boundary is the fitted one: the procrustes distance does not move
+    # the picture map keeps to the goals (a weaker pull where a strong one stretches)
+    assert q["stretch"] <= 1.3 and q["stretch_above_4"] <= 0.01
+    # the boundary is the fitted one, its vertices the new mesh's first (edges may be
+    # split at their midpoints): the procrustes distance does not move
     loop = fit.mesh.boundary_loop
-    assert procrustes_distance(saved.V[loop], fit.tile[loop]) < 1e-12
+    kept = saved.V[:len(loop)]
+    np.testing.assert_allclose(kept, fit.tile[loop], atol=1e-12 * np.abs(kept).max())
+    assert procrustes_distance(kept, fit.tile[loop]) < 1e-12
 
 
 def test_clean_interior_keeps_the_boundary_and_folds_nothing():

@@ -57,7 +57,7 @@ from ..pictures.tiling import render_tile_image, tiling_image
 from ..render import Camera, frame_tile, random_similarity, render_tiles
 from ..tile.checks import TileReport, check_tile, tile_copies
 from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step, weight_range_bounds
-from ..tile.mesh import MAX_RESOLUTION, TileMesh, make_mesh
+from ..tile.mesh import MAX_RESOLUTION, TileMesh, make_mesh, mesh_arrays, mesh_from_saved
 from .outline import load_outline, procrustes_loss, target_samples
 
 CHECKPOINT = "checkpoint.pt"
@@ -352,16 +352,24 @@ class TileOptimizer:
     guidance : Guidance, list of Guidance, or None
         ``None`` builds it from ``config.guidance``.  A list gives one guidance per
         sub-tile (``config.split``).
+    mesh : TileMesh, optional
+        The tile's triangulation (e.g. a saved run's re-triangulated mesh); by default
+        :func:`~escherkit.make_mesh` of the config's group at ``mesh_resolution``.
     """
 
-    def __init__(self, config: OptimizeConfig, guidance=None):
+    def __init__(self, config: OptimizeConfig, guidance=None, mesh: TileMesh | None = None):
         if not isinstance(config, OptimizeConfig):
             raise ValueError(f"config: expected an OptimizeConfig, got {type(config).__name__}")
         self.config = cfg = config
         self.device = resolve_device(cfg.device)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.group = get_group(cfg.group)
-        self.mesh = make_mesh(self.group, cfg.mesh_resolution)
+        if mesh is None:
+            mesh = make_mesh(self.group, cfg.mesh_resolution)
+        elif not isinstance(mesh, TileMesh) or mesh.group != self.group.base.name:
+            raise ValueError(f"mesh: expected a TileMesh of group {self.group.base.name}, got "
+                             f"{getattr(mesh, 'group', type(mesh).__name__)!r}")
+        self.mesh = mesh
         self.embedding = OrbifoldTutte(self.mesh, self.group, laplacian=cfg.laplacian,
                                        weight_range=cfg.weight_range)
         self.phi = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
@@ -592,6 +600,7 @@ class TileOptimizer:
             "generator": self.generator.get_state(),
             "history": list(self.history),
             "config": self.config.to_dict(),
+            **{k: torch.from_numpy(v) for k, v in mesh_arrays(self.mesh).items()},
         }
         gens = [g.generator.get_state() for g in self.guidances
                 if isinstance(getattr(g, "generator", None), torch.Generator)]
@@ -675,7 +684,8 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
     group = opt.deformed_group()
     params = {"theta": opt.embedding.theta.detach().clone(), **_potential(opt.embedding),
               "phi": opt.phi.detach().clone(), "lattice": opt.lattice_params.detach().clone(),
-              "texture_logits": opt.texture_logits.detach().cpu().clone()}
+              "texture_logits": opt.texture_logits.detach().cpu().clone(),
+              **{k: torch.from_numpy(v) for k, v in mesh_arrays(opt.mesh).items()}}
     summary = {"steps": opt.step_count,
                "lattice_params": opt.lattice_params.detach().tolist(),
                "final_loss": opt.history[-1]["loss"] if opt.history else None,
@@ -750,7 +760,7 @@ def tile_picture(mesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndar
 
 def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool = False,
              callback=None, progress: bool = True, preview_every: int = 0,
-             overwrite: bool = False) -> OptimizeResult:
+             overwrite: bool = False, mesh: TileMesh | None = None) -> OptimizeResult:
     """Run (or resume) an optimisation and save its results.
 
     Parameters
@@ -758,6 +768,9 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
     config : OptimizeConfig
     guidance : Guidance or list, optional
         Built from ``config.guidance`` when left out.
+    mesh : TileMesh, optional
+        The tile's triangulation (:class:`TileOptimizer`); a resumed run whose checkpoint
+        carries its own mesh (a re-triangulated tile) takes that one.
     out_dir : path, optional
         Run folder: config.json, checkpoint.pt (every ``config.checkpoint_every`` steps,
         written atomically), and at the end params.pt, history.csv, mesh.obj (+ .mtl, .png),
@@ -784,7 +797,7 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
     ``overwrite=True``).
     """
     if out_dir is None:
-        opt = TileOptimizer(config, guidance)
+        opt = TileOptimizer(config, guidance, mesh)
         _run_steps(opt, None, callback, progress, preview_every)
     else:
         run_dir = Path(out_dir)
@@ -792,7 +805,11 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         # a minute); a run refused or stopped before it wrote anything leaves no folder
         with claim_run_dir(run_dir):
             _check_run_dir(run_dir, resume, overwrite)
-            opt = TileOptimizer(config, guidance)
+            if resume and mesh is None:
+                ckpt = run_dir / CHECKPOINT
+                mesh = mesh_from_saved(load_checkpoint(ckpt), config.group,
+                                       config.mesh_resolution, f"checkpoint {ckpt}")
+            opt = TileOptimizer(config, guidance, mesh)
             _prepare_run_dir(opt, run_dir, resume, overwrite)
             _run_steps(opt, run_dir, callback, progress, preview_every)
             atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)

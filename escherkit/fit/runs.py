@@ -25,7 +25,7 @@ from ..groups.lattice import lattice_matrix, n_lattice_params
 from ..io.runfolder import INCOMPLETE, RUN_FILES, load_pt, read_config_dict
 from ..tile.checks import check_tile
 from ..tile.embedding import OrbifoldTutte
-from ..tile.mesh import TileMesh, make_mesh
+from ..tile.mesh import TileMesh, mesh_from_saved
 from .optimize import OptimizeConfig, TileOptimizer, legacy_config
 
 
@@ -173,7 +173,7 @@ def load_run(run_dir) -> Run:
         _check_tensor(params, key, run_dir / "params.pt")
 
     base = get_group(config.group)
-    mesh = make_mesh(base, config.mesh_resolution)
+    mesh = mesh_from_saved(params, base, config.mesh_resolution, str(run_dir / "params.pt"))
     theta = params["theta"].to(torch.float64)
     if theta.shape != (mesh.n_edges,):
         raise ValueError(f"{run_dir / 'params.pt'}: theta of shape {tuple(theta.shape)} does "
@@ -248,7 +248,7 @@ def optimizer_from_run(run: Run, **changes):
     texture as the loop's texture (a picture's pixels enter the loop's range [0.05,
     0.95]; a different ``texture_size`` resamples it)."""
     config = OptimizeConfig.from_dict({**run.config.to_dict(), **changes})
-    opt = TileOptimizer(config)
+    opt = TileOptimizer(config, mesh=run.mesh)
     with torch.no_grad():
         opt.embedding.theta.copy_(torch.from_numpy(run.theta))
         if opt.embedding.potential is not None and run.potential is not None:

@@ -4,10 +4,14 @@ target picture, and written as a run folder.
 After the outline fit (:mod:`escherkit.fit.escherize`) the tile's boundary is fitted but
 its interior is whatever the boundary's weights left (fans of slivers).  Saving it:
 
-1. **A clean interior** (:func:`escherkit.tile.quality.clean_interior`): the interior
-   vertices re-placed by a fold-free minimisation of the conformal distortion from the
-   mesh's rest triangles, the fitted boundary held.  No triangle folds and the boundary
-   is the fitted one, so the tile is valid for the whole tiling.
+1. **A clean mesh** (:func:`escherkit.tile.remesh.remesh_tile`): the tile re-triangulated
+   inside its fitted outline (constrained Delaunay refinement; boundary edges split only
+   in pairs with their twins, so the boundary conditions still hold), at least
+   :data:`SAVED_FACES` triangles; the run folder carries the new faces and rest positions
+   (``mesh_faces``, ``mesh_rest`` in params.pt).  Where that fails (never expected) the
+   regular mesh with its interior re-placed
+   (:func:`escherkit.tile.quality.clean_interior`).  No triangle folds and the outline is
+   the fitted one, so the tile is valid for the whole tiling.
 2. **Back to parameters** (:func:`escherkit.tile.inverse.tile_parameters`): theta (and,
    for the translation groups, the potential of the balanced form) that give exactly
    that tile, so the run folder is a point of the always-valid space: ``load_run`` gives
@@ -17,7 +21,8 @@ its interior is whatever the boundary's weights left (fans of slivers).  Saving 
    outline is put onto the picture's by the best similarity (procrustes), every boundary
    vertex is pulled to its point of the picture's outline and the whole mesh mapped into
    the picture by a fold-free minimisation of the symmetric Dirichlet energy (as rigid
-   as possible) from the aligned tile; the texture is the picture itself, cropped to
+   as possible) from the aligned tile, the pull the strongest that keeps the map within
+   :data:`STRETCH_GOAL` (:data:`PULL`); the texture is the picture itself, cropped to
    what the map covers and padded to a square (outside the figure its nearest colour),
    at its own resolution, colour or grey; ``mesh.obj``'s ``vt`` index it.  Outline
    targets (SVG, text, arrays) keep a flat texture.
@@ -43,7 +48,15 @@ from ..io.runfolder import RunLock, refuse_existing_run
 from ..tile.checks import check_tile
 from ..tile.embedding import OrbifoldTutte
 from ..tile.inverse import tile_parameters
-from ..tile.quality import clean_interior, colour_error, fit_map, mesh_quality
+from ..tile.mesh import mesh_arrays
+from ..tile.quality import (
+    clean_interior,
+    colour_error,
+    fit_map,
+    mesh_quality,
+    texture_stretch,
+)
+from ..tile.remesh import remesh_tile
 from .optimize import OptimizeConfig, OptimizeResult, legacy_config, write_run
 from .outline import (
     PICTURE_SUFFIXES,
@@ -140,8 +153,49 @@ def _bleed(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return pixels[:, ri, ci]
 
 
+#: The saved tile's mesh has about this many triangles at least (the fit's own if more):
+#: fine enough for a picture's texture, and an outline's sharp corners (each holds a
+#: thin triangle whatever the mesh) weigh little in it.
+SAVED_FACES = 1000
+#: The picture map's pull (the boundary drawn onto the picture's outline, against the
+#: map's distortion): tried first, then stronger ones while the goals hold (else weaker
+#: ones until they do; 0, the similarity alone, always does).
+PULL, STRONGER, WEAKER = 1.0, (3.0, 10.0), (0.3, 0.1, 0.03, 0.0)
+#: Goals of the picture map: area-weighted mean stretch, share of area stretched beyond 4:1.
+STRETCH_GOAL = (1.3, 0.01)
+
+
+def _picture_map(mesh, tile, start, goal, scale, pull=None):
+    """The map into the picture (pixel frame) with the strongest pull that meets
+    :data:`STRETCH_GOAL` (see :data:`PULL`), or with ``pull`` alone."""
+    def fit(p):
+        if p == 0:
+            return start
+        return fit_map(mesh.faces, tile, start, mesh.boundary_loop, goal, pull=p,
+                       scale=scale)
+
+    def ok(px):
+        s = texture_stretch(tile, mesh.faces, px, (1, 1))
+        return s["mean"] <= STRETCH_GOAL[0] and s["above_4"] <= STRETCH_GOAL[1]
+
+    if pull is not None:
+        return fit(pull)
+    px = fit(PULL)
+    if ok(px):
+        for p in STRONGER:
+            more = fit(p)
+            if not ok(more):
+                break
+            px = more
+        return px
+    for p in WEAKER:
+        px = fit(p)
+        if p == 0 or ok(px):
+            return px
+
+
 def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
-                  n: int = 120, margin: int = 2):
+                  n: int = 120, margin: int = 2, pull: float | None = None):
     """Map the tile into the picture: returns ``(uv (n, 2), texture (C, T, T) uint8,
     align)``.
 
@@ -162,7 +216,7 @@ def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
     R = _rotation(align["rotation"]) * align["scale"]
     start = tile @ R.T + align["translation"]
     goal = _boundary_goals(tile[loop], outline, align, n)
-    px = fit_map(mesh.faces, tile, start, loop, goal, scale=align["scale"])
+    px = _picture_map(mesh, tile, start, goal, align["scale"], pull)
     # the square crop around the map, in pixel rows/columns (y up -> row = -y)
     cols, rows = px[:, 0], -px[:, 1]
     c0, c1 = math.floor(cols.min()) - margin, math.ceil(cols.max()) + margin
@@ -190,37 +244,36 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     texture of ``texture_size`` pixels a side on the mesh's rest uv.
     """
     seconds, notes = {}, []
-    t0 = time.perf_counter()
     g = get_group(fit.group)
     A = fit.A
-    mesh = fit.mesh
     deformed = g.deformed(A) if fit.config.lattice and len(fit.lattice_params) else g
-    emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
-    emb.requires_grad_(False)
     tile = fit.V @ A.T
-    theta, potential = fit.theta, None
+    mesh, theta, potential, V, report = fit.mesh, fit.theta, None, None, None
     if clean:
-        cleaned = clean_interior(mesh, tile)
-        seconds["clean"] = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        try:
-            theta, potential = tile_parameters(emb, cleaned @ np.linalg.inv(A).T)
-        except ValueError as err:  # beyond the weight range: keep the fit's own tile
-            notes.append(f"clean interior not representable ({err}); kept the fit's")
-            theta, potential = fit.theta, None
-        seconds["inverse"] = time.perf_counter() - t1
-    with torch.no_grad():
-        if potential is not None and emb.potential is not None:
-            emb.potential.copy_(torch.from_numpy(potential))
-        V = emb(torch.from_numpy(theta)).numpy() @ A.T
-    report = check_tile(mesh, deformed, V)
-    if not report.ok and clean:  # never expected: fall back to the fit's valid tile
-        notes.append(f"clean interior refused by check_tile ({report}); kept the fit's")
-        theta, potential = fit.theta, None
-        with torch.no_grad():
-            if emb.potential is not None:
-                emb.potential.zero_()
-            V = emb(torch.from_numpy(theta)).numpy() @ A.T
+        for how in ("remesh", "clean"):
+            t0 = time.perf_counter()
+            try:
+                mesh, W = remesh_tile(fit.mesh, tile, deformed, faces=max(
+                    len(fit.mesh.faces), SAVED_FACES)) if how == "remesh" else \
+                    (fit.mesh, clean_interior(fit.mesh, tile))
+                seconds[how] = time.perf_counter() - t0
+                t1 = time.perf_counter()
+                emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
+                emb.requires_grad_(False)
+                theta, potential = tile_parameters(emb, W @ np.linalg.inv(A).T)
+                seconds["inverse"] = time.perf_counter() - t1
+                V = _embed(emb, theta, potential) @ A.T
+                report = check_tile(mesh, deformed, V)
+                if report.ok:
+                    break
+                notes.append(f"{how}: refused by check_tile ({report})")
+            except ValueError as err:  # beyond the weight range, never expected otherwise
+                notes.append(f"{how}: not representable ({err})")
+            mesh, theta, potential, V = fit.mesh, fit.theta, None, None
+    if V is None:  # no clean tile: the fit's own, valid by its own check
+        emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
+        emb.requires_grad_(False)
+        V = _embed(emb, theta, None) @ A.T
         report = check_tile(mesh, deformed, V)
     t2 = time.perf_counter()
     phi = float(fit.phi)
@@ -242,6 +295,15 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     return SavedTile(mesh, V, deformed, np.asarray(theta), potential,
                      np.asarray(fit.lattice_params), phi, texture, picture is not None,
                      report, quality, seconds, notes)
+
+
+def _embed(emb, theta, potential) -> np.ndarray:
+    """The tile of ``emb`` at ``theta`` (and ``potential``: zero when None), canonical."""
+    with torch.no_grad():
+        if emb.potential is not None:
+            emb.potential.copy_(torch.zeros_like(emb.potential) if potential is None
+                                else torch.from_numpy(potential))
+        return emb(torch.from_numpy(np.asarray(theta))).numpy()
 
 
 def _with_uv(mesh, uv):
@@ -286,6 +348,7 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
               "lattice": torch.from_numpy(saved.lattice_params.copy())}
     if saved.potential is not None:
         params["potential"] = torch.from_numpy(saved.potential.copy())
+    params.update({k: torch.from_numpy(v) for k, v in mesh_arrays(saved.mesh).items()})
     if saved.picture:
         params["texture"] = torch.from_numpy(np.round(saved.texture * 255).astype(np.uint8))
         params["uv"] = torch.from_numpy(saved.mesh.uv.copy())

@@ -14,9 +14,9 @@ from scipy.optimize import linprog
 from ..groups import isometry as iso
 from .bounds import as_numpy
 from .embedding import (
-    SMOOTH_ABS,
     WEIGHT_RANGE,
     circulation_matrix,
+    smooth_abs_width,
     theta_from_weights,
     weight_range_bounds,
 )
@@ -237,7 +237,8 @@ def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.
         raise ValueError(f"the tile needs balanced weights spread {a.max():.3g}:1 beyond "
                          f"the range [{lo:.4g}, {hi:.4g}] ({hi / lo:.3g}:1)")
     sc = s * c
-    S = s * a - (np.sqrt(sc * sc + SMOOTH_ABS ** 2) - SMOOTH_ABS)
+    d = smooth_abs_width(weight_range)
+    S = s * a - (np.sqrt(sc * sc + d * d) - d)
     S = np.clip(S, low, high)
     return theta_from_weights(S, weight_range), s * phi
 

@@ -37,6 +37,11 @@ class TileMesh:
         Name of the group the mesh was made for.
     resolution : int
         Vertices per side of the basic shape actually used.
+    remeshed : bool
+        False for :func:`make_mesh`'s regular triangulation (rebuilt from ``group`` and
+        ``resolution``), True for any other connectivity (:func:`mesh_from_arrays`, e.g.
+        a tile re-triangulated by :func:`escherkit.tile.remesh.remesh_tile`): run
+        folders then carry its faces and rest positions (:func:`mesh_arrays`).
     """
 
     vertices: np.ndarray
@@ -47,6 +52,7 @@ class TileMesh:
     edges: np.ndarray
     group: str
     resolution: int
+    remeshed: bool = False
 
     def __post_init__(self):
         V, F = self.vertices, self.faces
@@ -214,6 +220,104 @@ def segments_for(group: GroupSpec | str, resolution: int) -> int:
     return k
 
 
+def shape_lines(mesh: TileMesh, group: GroupSpec | str) -> list:
+    """Per vertex of ``mesh``, the straight sides of the basic shape (numbered) it lies on
+    at rest: ``frozenset()`` inside, two at a corner of the shape.  Two vertices on one
+    such side must not share an interior edge: it would be degenerate at rest."""
+    shape = _shape_corners(get_group(group).base.corners)
+    out = [set() for _ in range(mesh.n_vertices)]
+    for k in range(len(shape)):
+        for v in _side_vertices(mesh.vertices, shape[k], shape[(k + 1) % len(shape)]):
+            out[int(v)].add(k)
+    return [frozenset(s) for s in out]
+
+
+def _boundary_cycle(F: np.ndarray) -> np.ndarray | None:
+    """The vertices of the one boundary loop of the triangles ``F`` in order (the edges
+    that only one triangle holds, following each triangle's orientation), or None when
+    the boundary is not one simple loop."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = e[:, 0].astype(np.int64) * (int(F.max()) + 1) + e[:, 1]
+    rev = e[:, 1].astype(np.int64) * (int(F.max()) + 1) + e[:, 0]
+    if len(np.unique(key)) != len(key):
+        return None  # a directed edge twice: not an oriented manifold
+    outer = e[~np.isin(key, rev)]
+    nxt = dict(zip(outer[:, 0].tolist(), outer[:, 1].tolist()))
+    if len(nxt) != len(outer):
+        return None
+    start = int(outer[0, 0])
+    loop, v = [start], nxt[start]
+    while v != start and len(loop) <= len(outer):
+        loop.append(v)
+        v = nxt.get(v, start)
+    return np.array(loop) if len(loop) == len(outer) else None
+
+
+def mesh_from_arrays(group: GroupSpec | str, vertices, faces, resolution: int | None = None,
+                     sides: tuple | None = None) -> TileMesh:
+    """A :class:`TileMesh` of ``group``'s basic tile with any connectivity: ``vertices``
+    (n, 2) rest positions in the canonical frame (the boundary on the basic tile's sides),
+    ``faces`` (m, 3) counter-clockwise at rest, forming a disk.  ``sides`` (the vertices
+    along each side of the group's polygon) are found from the rest positions unless
+    given.  The rest texture coordinates are made as :func:`make_mesh` makes them.
+
+    Raises ValueError naming what does not fit: faces that are not a disk, a boundary that
+    is not the basic tile's outline, paired sides with different vertex counts.
+    """
+    base = get_group(group).base
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces)
+    if F.ndim != 2 or F.shape[1:] != (3,) or not np.issubdtype(F.dtype, np.integer) \
+            or not len(F):
+        raise ValueError(f"faces: expected an (m, 3) integer array, got "
+                         f"{getattr(F, 'dtype', '')} {getattr(F, 'shape', ())}")
+    F = F.astype(np.int64)
+    if V.ndim != 2 or V.shape[1:] != (2,) or len(V) < 3:
+        raise ValueError(f"vertices: expected (n, 2) rest positions, got {V.shape}")
+    if F.min() < 0 or F.max() >= len(V) or len(np.unique(F)) != len(V):
+        raise ValueError(f"faces: expected every index of [0, {len(V)}) used, got indices "
+                         f"in [{F.min()}, {F.max()}], {len(np.unique(F))} distinct")
+    corners = np.array([int(np.argmin(np.linalg.norm(V - c, axis=1))) for c in base.corners])
+    if not np.allclose(V[corners], base.corners, atol=1e-9):
+        raise ValueError(f"vertices: expected a vertex at every corner of the basic tile of "
+                         f"{base.name}, got none within 1e-9 of some")
+    if sides is None:
+        sides = tuple(_side_vertices(V, *base.side_endpoints(s)) for s in range(base.n_sides))
+    sides = tuple(np.asarray(s, dtype=np.int64) for s in sides)
+    cycle = _boundary_cycle(F)
+    loop = np.concatenate([s[:-1] for s in sides])
+    if cycle is None:
+        raise ValueError("faces: expected a triangulated disk, got a boundary that is not "
+                         "one simple loop")
+    if len(cycle) != len(loop) or len(np.unique(loop)) != len(loop) or \
+            not np.array_equal(np.roll(cycle, -int(np.nonzero(cycle == loop[0])[0][0]))
+                               if loop[0] in cycle else cycle, loop):
+        raise ValueError(f"faces: expected the boundary to run along the {base.n_sides} "
+                         f"sides of the basic tile ({len(loop)} vertices on them), got a "
+                         f"boundary of {len(cycle)} vertices that does not")
+    for p in base.pairings:
+        if len(sides[p.a]) != len(sides[p.b]):
+            raise ValueError(f"vertices: expected paired sides {p.a}, {p.b} with equal "
+                             f"vertex counts, got {len(sides[p.a])} and {len(sides[p.b])}")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    uv = (V - (lo + hi) / 2) / float(np.max(hi - lo)) + 0.5
+    res = int(resolution) if resolution is not None else max(len(s) for s in sides)
+    return TileMesh(vertices=V, faces=F, uv=uv, sides=sides, corners=corners,
+                    edges=_directed_edges(F), group=base.name, resolution=res, remeshed=True)
+
+
+#: Keys under which run folders (params.pt, checkpoint.pt) carry a re-triangulated mesh.
+MESH_KEYS = ("mesh_faces", "mesh_rest")
+
+
+def mesh_arrays(mesh: TileMesh) -> dict:
+    """``{"mesh_faces": (m, 3) int64, "mesh_rest": (n, 2) float64}`` for a mesh that
+    :func:`make_mesh` does not rebuild (``mesh.remeshed``), else ``{}``."""
+    if not mesh.remeshed:
+        return {}
+    return {"mesh_faces": mesh.faces.copy(), "mesh_rest": mesh.vertices.copy()}
+
+
 def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
     """A regular triangulation of ``group``'s basic tile.
 
@@ -252,3 +356,31 @@ def make_mesh(group: GroupSpec | str, resolution: int = 40) -> TileMesh:
     uv = (V - (lo + hi) / 2) / ext + 0.5
     return TileMesh(vertices=V, faces=F, uv=uv, sides=sides, corners=corners,
                     edges=_directed_edges(F), group=group.name, resolution=k + 1)
+
+
+def mesh_from_saved(saved: dict, group: GroupSpec | str, resolution: int,
+                    source: str = "the run") -> TileMesh:
+    """The mesh of a saved run: its own faces and rest positions when ``saved`` (a
+    params.pt or checkpoint dict) carries them (:data:`MESH_KEYS`), else
+    :func:`make_mesh` of ``group`` at ``resolution``.  A mesh that does not fit is a
+    ValueError naming ``source``."""
+    if not any(k in saved for k in MESH_KEYS):
+        return make_mesh(group, resolution)
+    missing = [k for k in MESH_KEYS if k not in saved]
+    if missing:
+        raise ValueError(f"{source}: expected both {MESH_KEYS}, got only "
+                         f"{[k for k in MESH_KEYS if k in saved]}")
+    F, R = (np.asarray(saved[k]) for k in MESH_KEYS)
+    if F.ndim != 2 or F.shape[1:] != (3,) or not np.issubdtype(F.dtype, np.integer):
+        raise ValueError(f"{source}: expected mesh_faces (m, 3) integers, got {F.dtype} "
+                         f"{F.shape}")
+    if R.ndim != 2 or R.shape[1:] != (2,) or not np.issubdtype(R.dtype, np.floating) \
+            or not np.all(np.isfinite(R)):
+        raise ValueError(f"{source}: expected mesh_rest (n, 2) finite reals, got {R.dtype} "
+                         f"{R.shape}")
+    try:
+        return mesh_from_arrays(group, R.astype(np.float64), F.astype(np.int64),
+                                resolution=resolution)
+    except ValueError as err:
+        raise ValueError(f"{source}: its mesh is not a tile of {get_group(group).name} "
+                         f"({err})") from None
