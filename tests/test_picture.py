@@ -16,10 +16,12 @@ import escherkit as ek
 import escherkit.metrics
 from escherkit.cli import main
 from escherkit.fit.escherize import FitConfig, FitResult, fit_group
+from escherkit.fit.optimize import OptimizeConfig, save_result
 from escherkit.fit.outline import load_outline, picture_outline, procrustes_distance
 from escherkit.fit.runs import optimizer_from_run
 from escherkit.fit.saving import carry_picture, prepare_tile, save_fit
 from escherkit.guidance.image_target import load_picture
+from escherkit.studio.shaping import save_run, shaper_from_run
 from escherkit.tile.embedding import circulation_matrix
 from escherkit.tile.inverse import reproducing_theta, tile_parameters
 from escherkit.tile.quality import (
@@ -212,6 +214,26 @@ def test_an_escherized_picture_run_loads_and_goes_on_in_the_raster_loop(tmp_path
     opt.step()
     with torch.no_grad():
         assert ek.check_tile(opt.mesh, opt.deformed_group(), opt.vertices().numpy()).ok
+    # the saved tile is re-triangulated: its mesh travels with every run made from it
+    assert run.mesh.remeshed
+    again = save_result(opt, tmp_path / "refined")
+    back = ek.load_run(again.run_dir)
+    assert back.mesh.remeshed and np.array_equal(back.mesh.faces, run.mesh.faces)
+    np.testing.assert_allclose(back.V, again.V, atol=1e-12)
+    # a checkpoint carries it too: an interrupted run resumes on the same mesh
+    cfg = OptimizeConfig.from_dict({**run.config.to_dict(), "steps": 2, "render_size": 32,
+                                    "guidance": {"kind": "image", "target": str(path)},
+                                    "checkpoint_every": 1})
+    first = ek.optimize(cfg, out_dir=tmp_path / "resumed", mesh=run.mesh, progress=False)
+    resumed = ek.optimize(OptimizeConfig.from_dict({**cfg.to_dict(), "steps": 3}),
+                          out_dir=tmp_path / "resumed", resume=True, progress=False)
+    assert np.array_equal(resumed.mesh.faces, run.mesh.faces) and resumed.report.ok
+    assert len(resumed.history) == 3 and first.report.ok
+    # and the editor opens it, and saves it back on the same mesh
+    shaper, _ = shaper_from_run(out)
+    assert shaper.mesh.remeshed and shaper.mesh.n_vertices == run.mesh.n_vertices
+    save_run(shaper, tmp_path / "edited")
+    assert np.array_equal(ek.load_run(tmp_path / "edited").mesh.faces, run.mesh.faces)
 
 
 # ------------------------------------------------------------------------- bad pictures

@@ -54,7 +54,7 @@ from ..tile.embedding import (
     smooth_abs_width,
     weight_range_bounds,
 )
-from ..tile.mesh import MAX_RESOLUTION, make_mesh
+from ..tile.mesh import MAX_RESOLUTION, TileMesh, make_mesh
 
 __all__ = ["EDITOR_MIN_AREA", "EDITOR_WEIGHT_RANGE", "DragResult", "Handle", "ShapeState",
            "TileShaper", "save_run", "shaper_from_run"]
@@ -202,11 +202,15 @@ class TileShaper:
         Of the Laplacian's weights (default :data:`EDITOR_WEIGHT_RANGE`).
     hold : float
         Weight of the handles that a drag holds in place.
+    mesh : TileMesh, optional
+        The tile's triangulation (a saved run's own, e.g. an escherized tile's
+        re-triangulated mesh); by default :func:`~escherkit.make_mesh` at ``resolution``.
     """
 
     def __init__(self, group, resolution: int = 16, per_side: int = 2, interior: int = 0,
                  lattice: bool = True, weight_range=EDITOR_WEIGHT_RANGE,
-                 hold: float = HOLD_WEIGHT, laplacian: str = "auto"):
+                 hold: float = HOLD_WEIGHT, laplacian: str = "auto",
+                 mesh: TileMesh | None = None):
         if not isinstance(group, (str, GroupSpec)):
             raise ValueError(f"group: expected a group name or GroupSpec, got "
                              f"{type(group).__name__}")
@@ -228,7 +232,12 @@ class TileShaper:
             int(interior)
         self.hold = float(hold)
         self.laplacian = laplacian
-        self.mesh = mesh = make_mesh(base, self.resolution)
+        if mesh is None:
+            mesh = make_mesh(base, self.resolution)
+        elif not isinstance(mesh, TileMesh) or mesh.group != base.name:
+            raise ValueError(f"mesh: expected a TileMesh of group {base.name}, got "
+                             f"{getattr(mesh, 'group', type(mesh).__name__)!r}")
+        self.mesh = mesh
         self.embedding = emb = OrbifoldTutte(mesh, base, laplacian=laplacian,
                                              weight_range=self.weight_range)
         emb.requires_grad_(False)
@@ -640,7 +649,7 @@ def save_run(shaper: TileShaper, run_dir, overwrite: bool = False, phi: float = 
     run_dir.mkdir(parents=True, exist_ok=True)
     with RunLock(run_dir), serial():
         refuse_existing_run(run_dir, overwrite, legacy_config)
-        opt = TileOptimizer(cfg, guidance=[_FlatGuidance()])
+        opt = TileOptimizer(cfg, guidance=[_FlatGuidance()], mesh=shaper.mesh)
         with torch.no_grad():
             opt.embedding.theta.copy_(torch.from_numpy(np.array(s.theta)))
             if opt.embedding.potential is not None:
@@ -672,7 +681,7 @@ def shaper_from_run(run_dir, per_side: int = 2, interior: int = 0,
                          f"{MAX_EDITOR_RESOLUTION} for the editor, got {res}")
     shaper = TileShaper(run.config.group, res, per_side, interior, lattice=True,
                         weight_range=tuple(run.config.weight_range), hold=hold,
-                        laplacian=run.config.laplacian)
+                        laplacian=run.config.laplacian, mesh=run.mesh)
     p = (lattice_params_from_matrix(shaper.base, run.lattice).numpy() if shaper.lattice_on
          else np.zeros(shaper.n_lattice))
     state = shaper.make_state(run.theta, run.potential, p)
