@@ -1,7 +1,7 @@
 """The picture side of escherize on the held-out colour pictures (benchmarks/
 heldout_pictures, never tuned on): per picture the fit's procrustes distance, then the
 saved tile's colour error, texture stretch, share of area stretched beyond 4:1, slivers
-and the seconds of each step after the fit (clean interior, inverse, picture map, the
+and the seconds of each step after the fit (re-triangulation, inverse, picture map, the
 whole save with its pictures).
 
     python benchmarks/bench_pictures.py            # every shape group (escherize auto)
@@ -39,7 +39,7 @@ def main(argv=None) -> list[dict]:
     groups = ["442", "2222"] if args.quick else None
     rows = []
     print(f"{'picture':22s} {'group':>8s} {'dist':>7s} {'colour':>7s} {'stretch':>7s} "
-          f"{'>4:1':>6s} {'slivers':>7s} {'fit s':>6s} {'clean':>6s} {'inverse':>7s} "
+          f"{'>4:1':>6s} {'slivers':>7s} {'fit s':>6s} {'remesh':>6s} {'inverse':>7s} "
           f"{'map':>6s} {'save s':>6s}")
     for path in pictures():
         pic = load_picture(path)
@@ -58,10 +58,10 @@ def main(argv=None) -> list[dict]:
         rows.append(row)
         print(f"{path.stem:22s} {best.group:>8s} {best.distance:7.4f} {q['colour_error']:7.3f} "
               f"{q['stretch']:7.2f} {100 * q['stretch_above_4']:5.1f}% "
-              f"{100 * q['slivers']:6.1f}% {t_fit:6.1f} {s.get('clean', 0):6.2f} "
+              f"{100 * q['slivers']:6.1f}% {t_fit:6.1f} {s.get('remesh', s.get('clean', 0)):6.2f} "
               f"{s.get('inverse', 0):7.2f} {s['map']:6.2f} {t_save:6.2f}", flush=True)
     for key in ("distance", "colour_error", "stretch", "stretch_above_4", "slivers",
-                "clean_s", "inverse_s", "map_s", "save_s"):
+                "remesh_s", "inverse_s", "map_s", "save_s"):
         print(f"median {key}: {statistics.median(r[key] for r in rows):.4f}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))

@@ -384,7 +384,7 @@ def _escherize(args) -> int:
           f"mesh: slivers {100 * q['slivers']:.1f}% (angle < 5 deg), texture stretch "
           f"{q['stretch']:.2f} ({100 * q['stretch_above_4']:.1f}% of the area beyond 4:1)"
           f"{colour}\nresults in {result.run_dir} ({time.perf_counter() - t0:.1f} s: fit "
-          f"{t_fit - t0:.1f} s, clean + map + save {time.perf_counter() - t_fit:.2f} s)")
+          f"{t_fit - t0:.1f} s, remesh + map + save {time.perf_counter() - t_fit:.2f} s)")
     return 0
 
 
