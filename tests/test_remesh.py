@@ -13,7 +13,7 @@ from escherkit.groups import group_names
 from escherkit.tile.bounds import signed_areas, triangle_angles
 from escherkit.tile.embedding import OrbifoldTutte, random_theta
 from escherkit.tile.inverse import tile_parameters
-from escherkit.tile.mesh import mesh_arrays, mesh_from_arrays, mesh_from_saved
+from escherkit.tile.mesh import mesh_arrays, mesh_from_arrays, mesh_from_saved, shape_lines
 from escherkit.tile.quality import sliver_share
 from escherkit.tile.remesh import remesh_tile
 
@@ -58,6 +58,14 @@ def test_remeshed_tile_keeps_its_outline_and_conditions_and_has_no_slivers(name)
             d = q - p
             off = abs(d[0] * (W[v] - p)[1] - d[1] * (W[v] - p)[0]) / np.linalg.norm(d)
             assert off < 1e-12 * (1 + np.abs(W).max())
+    # no interior edge along one straight side of the basic shape (degenerate at rest)
+    lines = shape_lines(new, g)
+    E = new.edges
+    inner = [(i, j) for i, j in E if i < j and not (lines[i] and lines[j] and
+                                                   abs(int(np.nonzero(loop == i)[0][0]) -
+                                                       int(np.nonzero(loop == j)[0][0]))
+                                                   in (1, len(loop) - 1))]
+    assert not [(i, j) for i, j in inner if lines[i] & lines[j]]
     # the embedding takes it (the pairing of every boundary vertex still holds at rest)
     # and the inverse gives weights that reproduce it
     emb = OrbifoldTutte(new, g)

@@ -359,11 +359,14 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
             and (v, u) not in sides.side_of
 
     # chords made by ear clipping: their midpoints become interior vertices
-    for (a, b), t in list(T.emap.items()):
-        if a < b and T.chord(a, b) and (b, a) in T.emap and t is not None \
-                and T.tris[t] is not None and (a, b) in T.emap:
-            T.split_edge(a, b, 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b])))
-            rest.append(None)
+    for _ in range(len(loop)):
+        chords = [(a, b) for (a, b) in T.emap if a < b and (b, a) in T.emap and T.chord(a, b)]
+        if not chords:
+            break
+        for a, b in chords:  # (a split's flips may have removed a later one)
+            if (a, b) in T.emap and (b, a) in T.emap:
+                T.split_edge(a, b, 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b])))
+                rest.append(None)
 
     bounds = None
     skip = set()
