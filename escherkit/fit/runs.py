@@ -69,7 +69,7 @@ class Run:
     group: GroupSpec
     phi: float
     texture: np.ndarray
-    config: object
+    config: OptimizeConfig
     theta: np.ndarray
     lattice: np.ndarray
     result: dict
@@ -143,10 +143,34 @@ def load_run(run_dir) -> Run:
     """
 
     run_dir = Path(run_dir)
+    config, result, params = _read_files(run_dir)
+    base = get_group(config.group)
+    mesh = mesh_from_saved(params, base, config.mesh_resolution, str(run_dir / "params.pt"))
+    theta = params["theta"].to(torch.float64)
+    if theta.shape != (mesh.n_edges,):
+        raise ValueError(f"{run_dir / 'params.pt'}: theta of shape {tuple(theta.shape)} does "
+                         f"not fit the config's mesh ({mesh.n_edges} edges)")
+    lattice_params = params.get("lattice")
+    if lattice_params is None or not config.lattice or n_lattice_params(base) == 0:
+        group = base
+    else:
+        group = base.deformed(lattice_matrix(base, lattice_params.to(torch.float64)).numpy())
+    mesh = _with_uv(mesh, params.get("uv"), run_dir)
+    V, potential = _check_tile_of(run_dir, config, mesh, base, group, theta,
+                                  params.get("potential"))
+    return Run(mesh=mesh, V=V, group=group, phi=float(params["phi"]),
+               texture=_texture(params, run_dir), config=config, theta=theta.numpy(),
+               lattice=group.linear.copy(), result=result, run_dir=run_dir,
+               history=read_history(run_dir / "history.csv"), potential=potential)
+
+
+def _read_files(run_dir: Path) -> tuple[OptimizeConfig, dict, dict]:
+    """``(config, result, params)`` of a finished run folder, each file checked: every
+    file of :data:`RUN_FILES` there and no ``INCOMPLETE`` mark (FileNotFoundError), an
+    escherkit config.json, JSON in result.json, params.pt with its tensors (ValueError)."""
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run_dir: expected a run folder, got {str(run_dir)!r} "
                                 "(no such folder)")
-
     missing = [f for f in RUN_FILES if not (run_dir / f).is_file()]
     if (run_dir / INCOMPLETE).exists():
         missing.append(f"(marked {INCOMPLETE})")
@@ -171,20 +195,14 @@ def load_run(run_dir) -> Run:
                              f"{sorted(map(str, params))}")
     for key in ("theta", "phi", "texture_logits", "lattice", "potential"):
         _check_tensor(params, key, run_dir / "params.pt")
+    return config, result, params
 
-    base = get_group(config.group)
-    mesh = mesh_from_saved(params, base, config.mesh_resolution, str(run_dir / "params.pt"))
-    theta = params["theta"].to(torch.float64)
-    if theta.shape != (mesh.n_edges,):
-        raise ValueError(f"{run_dir / 'params.pt'}: theta of shape {tuple(theta.shape)} does "
-                         f"not fit the config's mesh ({mesh.n_edges} edges)")
-    lattice_params = params.get("lattice")
-    if lattice_params is None or not config.lattice or n_lattice_params(base) == 0:
-        group = base
-    else:
-        group = base.deformed(lattice_matrix(base, lattice_params.to(torch.float64)).numpy())
 
-    mesh = _with_uv(mesh, params.get("uv"), run_dir)
+def _check_tile_of(run_dir: Path, config: OptimizeConfig, mesh: TileMesh, base: GroupSpec,
+                   group: GroupSpec, theta: torch.Tensor, potential):
+    """``(V, potential)``: mesh.obj's tile, checked to be the tile that the parameters
+    give (ValueError naming the file otherwise), and the potential as the embedding
+    holds it (None for an embedding without one)."""
     V, F = read_obj_vertices(run_dir / "mesh.obj")
     if V.shape != (mesh.n_vertices, 2) or not np.array_equal(F, mesh.faces):
         raise ValueError(f"{run_dir / 'mesh.obj'}: expected the config's mesh "
@@ -192,7 +210,6 @@ def load_run(run_dir) -> Run:
                          f"{len(V)} vertices, {len(F)} faces")
     emb = OrbifoldTutte(mesh, base, laplacian=config.laplacian,
                         weight_range=config.weight_range)
-    potential = params.get("potential")
     if emb.potential is not None and potential is not None:
         if not isinstance(potential, torch.Tensor) or potential.shape != emb.potential.shape:
             raise ValueError(f"{run_dir / 'params.pt'}: expected a potential of shape "
@@ -207,11 +224,7 @@ def load_run(run_dir) -> Run:
     if err > 1e-9 * scale:
         raise ValueError(f"{run_dir}: mesh.obj is not the tile of params.pt and config.json "
                          f"(largest difference {err:.3g}); the files come from different runs")
-    texture = _texture(params, run_dir)
-    return Run(mesh=mesh, V=V, group=group, phi=float(params["phi"]), texture=texture,
-               config=config, theta=theta.numpy(), lattice=group.linear.copy(), result=result,
-               run_dir=run_dir, history=read_history(run_dir / "history.csv"),
-               potential=None if emb.potential is None else emb.potential.detach().numpy())
+    return V, None if emb.potential is None else emb.potential.detach().numpy()
 
 
 def _with_uv(mesh: TileMesh, uv, run_dir: Path) -> TileMesh:

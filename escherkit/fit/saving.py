@@ -42,13 +42,13 @@ import numpy as np
 import torch
 
 from ..data import target_path
-from ..groups import get_group
+from ..groups import GroupSpec, get_group
 from ..guidance.image_target import Picture, load_picture
 from ..io.runfolder import RunLock, refuse_existing_run
-from ..tile.checks import check_tile
+from ..tile.checks import TileReport, check_tile
 from ..tile.embedding import OrbifoldTutte
 from ..tile.inverse import tile_parameters
-from ..tile.mesh import mesh_arrays
+from ..tile.mesh import TileMesh, mesh_arrays
 from ..tile.quality import (
     clean_interior,
     colour_error,
@@ -83,16 +83,16 @@ class SavedTile:
     """What :func:`save_fit` writes: the tile of the (deformed) ``group``, its parameters,
     texture coordinates, texture and numbers."""
 
-    mesh: object                 # TileMesh, with the tile's own uv
+    mesh: TileMesh               # with the tile's own uv
     V: np.ndarray                # (n, 2) the tile (lattice map applied)
-    group: object                # the deformed group
+    group: GroupSpec             # the deformed group
     theta: np.ndarray
     potential: np.ndarray | None
     lattice_params: np.ndarray
     phi: float
     texture: np.ndarray          # (C, H, W) float32 in [0, 1]
     picture: bool                # the texture is the target picture (uint8 in params.pt)
-    report: object               # TileReport
+    report: TileReport
     quality: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
