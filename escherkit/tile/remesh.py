@@ -295,6 +295,140 @@ class _Sides:
         self.side_of[i, m] = self.side_of[m, j] = s
 
 
+class _Refinement:
+    """Delaunay refinement of a triangulated outline (steps 1 and 2 of the module docs):
+    the triangulation ``T``, the boundary by sides, and each vertex's rest position
+    (None for interior vertices, placed at the end)."""
+
+    def __init__(self, mesh: TileMesh, V: np.ndarray, group: GroupSpec, min_angle: float,
+                 faces: int):
+        loop = [int(v) for v in mesh.boundary_loop]
+        lines = shape_lines(mesh, get_group(mesh.group))
+        self.T = T = _Triangulation(V[loop], [lines[v] for v in loop],
+                                    float(np.ptp(V, axis=0).max()))
+        self.rest = [tuple(mesh.vertices[v]) for v in loop]
+        self.sides = _Sides(mesh, group, {v: k for k, v in enumerate(loop)})
+        area = float(signed_areas(V, mesh.faces).sum())
+        self.h = math.sqrt(4 * area / (math.sqrt(3) * max(faces, 1)))  # equilateral side
+        self.big = 1.5 * math.sqrt(3) / 4 * self.h ** 2
+        self.B = 1.0 / (2.0 * math.sin(math.radians(min_angle)))
+        self.shortest = 1e-3 * self.h
+        self.budget = 8 * faces + 4 * len(loop)
+        self._edges = None
+        _ear_clip(T, list(range(len(loop))))
+        T.legalize([e for e in T.emap])
+        self._split_chords(len(loop))
+
+    def _split_chords(self, rounds: int):
+        """Chords made by ear clipping: their midpoints become interior vertices."""
+        T = self.T
+        for _ in range(rounds):
+            chords = [(a, b) for (a, b) in T.emap if a < b and (b, a) in T.emap
+                      and T.chord(a, b)]
+            if not chords:
+                return
+            for a, b in chords:  # (a split's flips may have removed a later one)
+                if (a, b) in T.emap and (b, a) in T.emap:
+                    T.split_edge(a, b, 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b])))
+                    self.rest.append(None)
+
+    def split_boundary(self, i, j, local) -> bool:
+        """Split the boundary edge i->j and its twin; False when it is no longer than
+        twice ``local`` (the bad triangle's shortest edge: splitting it would not make the
+        triangles there better, only smaller)."""
+        T, rest = self.T, self.rest
+        if math.dist(T.P[i], T.P[j]) < max(2 * self.shortest, 2 * local):
+            return False
+        pair = self.sides.partner(i, j)
+        for a, b in [(i, j)] + ([pair] if pair is not None and pair != (i, j) else []):
+            p = 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b]))
+            m = T.split_edge(a, b, p, T.lines[a] & T.lines[b])
+            rest.append(tuple(0.5 * (np.asarray(rest[a]) + np.asarray(rest[b]))))
+            self.sides.insert(a, b, m)
+        self._edges = None
+        return True
+
+    def across(self, tri) -> bool:
+        """The shortest edge joins two outline vertices that are not neighbours on it."""
+        T, side_of = self.T, self.sides.side_of
+        a, b, c = tri
+        u, v = min(((a, b), (b, c), (c, a)), key=lambda e: math.dist(T.P[e[0]], T.P[e[1]]))
+        return bool(T.lines[u]) and bool(T.lines[v]) and (u, v) not in side_of \
+            and (v, u) not in side_of
+
+    def encroached(self, c):
+        """The boundary edge whose diametral circle holds ``c`` (the longest), or None."""
+        if self._edges is None:
+            edges = np.array(list(self.sides.side_of), dtype=np.int64)
+            P = np.array(self.T.P)
+            mid = 0.5 * (P[edges[:, 0]] + P[edges[:, 1]])
+            rad = 0.5 * np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1)
+            self._edges = (edges, mid, rad)
+        edges, mid, rad = self._edges
+        hit = np.nonzero(np.linalg.norm(mid - c, axis=1) < rad * (1 - 1e-9))[0]
+        return None if not len(hit) else tuple(int(x) for x in edges[hit[np.argmax(rad[hit])]])
+
+    def refine_one(self, t, tri) -> bool | None:
+        """Improve one triangle: None when it is good enough (or exempt), else whether a
+        vertex went in (its circumcentre, or a boundary midpoint it encroached on)."""
+        T = self.T
+        R, lmin, area = _shape_of(T.P, tri)
+        if not (R > self.B * lmin * (1 + 1e-9) or area > self.big) or R < self.shortest:
+            return None
+        if R < ACROSS * self.h and self.across(tri):
+            return None  # spans a sharp corner or a narrow neck of the outline: as it is
+        c = _circumcentre(T.P, tri)
+        edge = self.encroached(c)
+        if edge is not None:
+            return self.split_boundary(*edge, lmin)
+        where = T.locate(t, c)
+        if where is None:
+            return False
+        if where[0] == "out":
+            return self.split_boundary(*where[1], lmin)
+        if where[0] == "in":
+            T.split_triangle(where[1], c)
+        else:
+            T.split_edge(*where[1], c)
+        self.rest.append(None)
+        return True
+
+    def run(self, max_vertices: int):
+        T, skip = self.T, set()
+        queue = list(range(len(T.tris)))
+        budget = min(max_vertices, self.budget)
+        while queue and len(T.P) < budget:
+            t = queue.pop()
+            tri = T.tris[t]
+            if tri is None or tri in skip:
+                continue
+            before = len(T.tris)
+            done = self.refine_one(t, tri)
+            if done is False:
+                skip.add(tri)
+            elif done:
+                queue += range(before, len(T.tris))
+                queue.append(t)  # gone if it was split; else looked at again
+
+    def result(self, mesh: TileMesh):
+        """``(new mesh, W)``: the triangles kept, the rest positions placed."""
+        T, rest, sides = self.T, self.rest, self.sides.sides
+        F = np.array([tri for tri in T.tris if tri is not None], dtype=np.int64)
+        W = np.array(T.P)
+        used = np.unique(F)
+        if len(used) != len(W):  # compact, keeping the order
+            keep = np.zeros(len(W), dtype=bool)
+            keep[used] = True
+            renum = np.cumsum(keep) - 1
+            F, W = renum[F], W[keep]
+            rest = [r for r, k in zip(rest, keep) if k]
+            sides = [[int(renum[v]) for v in s] for s in sides]
+        R = _rest_positions(W, F, rest)
+        new = mesh_from_arrays(mesh.group, R, F, resolution=mesh.resolution,
+                               sides=tuple(np.array(s, dtype=np.int64) for s in sides))
+        return new, W
+
+
 def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
                 min_angle: float = 28.0, faces: int | None = None,
                 max_vertices: int = 20000):
@@ -307,8 +441,10 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
     boundary conditions still pair vertex with vertex), the interior is new (see the
     module docs).  ``min_angle`` (degrees, at most 30): the Delaunay refinement's
     target smallest angle (the outline's own sharp corners stay as they are).  ``faces``:
-    about how many triangles (default that of ``mesh``).  ``group``: the (deformed) group
-    of the tile, by default ``mesh.group``.
+    about how many triangles (default that of ``mesh``); at most ``max_vertices``
+    vertices.  ``group``: the (deformed) group of the tile, by default ``mesh.group``.
+    ValueError for a tile that is not valid, or (float64 round-off) a new mesh that
+    folds at rest.
     """
     group = get_group(mesh.group if group is None else group)
     V = as_numpy(V)
@@ -320,118 +456,10 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded")
     if not 0 < min_angle <= 30:
         raise ValueError(f"min_angle: expected degrees in (0, 30], got {min_angle!r}")
-    loop = [int(v) for v in mesh.boundary_loop]
-    new_of_old = {v: k for k, v in enumerate(loop)}
-    lines = shape_lines(mesh, get_group(mesh.group))
-    area = float(signed_areas(V, mesh.faces).sum())
-    scale = float(np.ptp(V, axis=0).max())
-    T = _Triangulation(V[loop], [lines[v] for v in loop], scale)
-    rest = [tuple(mesh.vertices[v]) for v in loop]
-    sides = _Sides(mesh, group, new_of_old)
-    _ear_clip(T, list(range(len(loop))))
-    T.legalize([e for e in T.emap])
-
-    n_faces = len(mesh.faces) if faces is None else int(faces)
-    h = math.sqrt(4 * area / (math.sqrt(3) * max(n_faces, 1)))  # equilateral side
-    big = 1.5 * math.sqrt(3) / 4 * h * h
-    B = 1.0 / (2.0 * math.sin(math.radians(min_angle)))
-    shortest = 1e-3 * h
-
-    def split_boundary(i, j, local):
-        """Split the boundary edge i->j and its twin; False when it is no longer than
-        twice ``local`` (the bad triangle's shortest edge: splitting it would not make the
-        triangles there better, only smaller)."""
-        if math.dist(T.P[i], T.P[j]) < max(2 * shortest, 2 * local):
-            return False
-        pair = sides.partner(i, j)
-        for a, b in [(i, j)] + ([pair] if pair is not None and pair != (i, j) else []):
-            p = 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b]))
-            m = T.split_edge(a, b, p, T.lines[a] & T.lines[b])
-            rest.append(tuple(0.5 * (np.asarray(rest[a]) + np.asarray(rest[b]))))
-            sides.insert(a, b, m)
-        return True
-
-    def across(tri):
-        """The shortest edge joins two outline vertices that are not neighbours on it."""
-        a, b, c = tri
-        u, v = min(((a, b), (b, c), (c, a)), key=lambda e: math.dist(T.P[e[0]], T.P[e[1]]))
-        return bool(T.lines[u]) and bool(T.lines[v]) and (u, v) not in sides.side_of \
-            and (v, u) not in sides.side_of
-
-    # chords made by ear clipping: their midpoints become interior vertices
-    for _ in range(len(loop)):
-        chords = [(a, b) for (a, b) in T.emap if a < b and (b, a) in T.emap and T.chord(a, b)]
-        if not chords:
-            break
-        for a, b in chords:  # (a split's flips may have removed a later one)
-            if (a, b) in T.emap and (b, a) in T.emap:
-                T.split_edge(a, b, 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b])))
-                rest.append(None)
-
-    bounds = None
-    skip = set()
-    queue = list(range(len(T.tris)))
-    budget = min(max_vertices, 8 * n_faces + 4 * len(loop))
-    while queue and len(T.P) < budget:
-        t = queue.pop()
-        tri = T.tris[t] if t < len(T.tris) else None
-        if tri is None or tri in skip:
-            continue
-        R, lmin, tri_area = _shape_of(T.P, tri)
-        if not (R > B * lmin * (1 + 1e-9) or tri_area > big) or R < shortest:
-            continue
-        if R < ACROSS * h and across(tri):
-            continue  # spans a sharp corner or a narrow neck of the outline: left as it is
-        c = _circumcentre(T.P, tri)
-        if bounds is None or bounds[0] != len(sides.side_of):
-            edges = np.array(list(sides.side_of), dtype=np.int64)
-            Pa = np.array(T.P)
-            mid = 0.5 * (Pa[edges[:, 0]] + Pa[edges[:, 1]])
-            rad = 0.5 * np.linalg.norm(Pa[edges[:, 0]] - Pa[edges[:, 1]], axis=1)
-            bounds = (len(sides.side_of), edges, mid, rad)
-        _, edges, mid, rad = bounds
-        hit = np.nonzero(np.linalg.norm(mid - c, axis=1) < rad * (1 - 1e-9))[0]
-        before = len(T.tris)
-        if len(hit):
-            i, j = edges[hit[np.argmax(rad[hit])]]
-            done = split_boundary(int(i), int(j), lmin)
-            bounds = None
-        else:
-            where = T.locate(t, c)
-            if where is None:
-                done = False
-            elif where[0] == "in":
-                T.split_triangle(where[1], c)
-                rest.append(None)
-                done = True
-            elif where[0] == "edge":
-                T.split_edge(*where[1], c)
-                rest.append(None)
-                done = True
-            else:
-                done = split_boundary(*where[1], lmin)
-                bounds = None
-        if not done:
-            skip.add(tri)
-            continue
-        queue += range(before, len(T.tris))
-        queue.append(t)  # gone if it was split; else looked at again
-
-    F = np.array([tri for tri in T.tris if tri is not None], dtype=np.int64)
-    used = np.unique(F)
-    W = np.array(T.P)
-    # compact (every vertex is used; keep the order)
-    if len(used) != len(W):
-        keep = np.zeros(len(W), dtype=bool)
-        keep[used] = True
-        renum = np.cumsum(keep) - 1
-        F, W = renum[F], W[keep]
-        rest = [r for r, k in zip(rest, keep) if k]
-        sides.sides = [[int(renum[v]) for v in s] for s in sides.sides]
-    R = _rest_positions(W, F, rest)
-    new = mesh_from_arrays(mesh.group, R, F, resolution=mesh.resolution,
-                           sides=tuple(np.array(s, dtype=np.int64) for s in sides.sides))
-    return new, W
+    work = _Refinement(mesh, V, group, min_angle,
+                       len(mesh.faces) if faces is None else int(faces))
+    work.run(max_vertices)
+    return work.result(mesh)
 
 
 def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list) -> np.ndarray:
@@ -441,9 +469,10 @@ def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list) -> np.ndarray:
     R = _tutte(W, F, rest, mean_value=True)
     area = signed_areas(R, F)
     if area.min() <= 1e-9 * area.mean():
-        R = _tutte(W, F, rest, mean_value=False)
-        area = signed_areas(R, F)
-    if area.min() <= 1e-12 * area.mean():
+        uniform = _tutte(W, F, rest, mean_value=False)
+        if signed_areas(uniform, F).min() > area.min():
+            R, area = uniform, signed_areas(uniform, F)
+    if area.min() <= 0:  # (the exact embedding never folds: float64 round-off only)
         raise ValueError(f"the new mesh folds at rest ({int(np.sum(area <= 0))} triangles)")
     return R
 
