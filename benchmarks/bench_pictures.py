@@ -62,7 +62,9 @@ def main(argv=None) -> list[dict]:
               f"{s.get('inverse', 0):7.2f} {s['map']:6.2f} {t_save:6.2f}", flush=True)
     for key in ("distance", "colour_error", "stretch", "stretch_above_4", "slivers",
                 "remesh_s", "inverse_s", "map_s", "save_s"):
-        print(f"median {key}: {statistics.median(r[key] for r in rows):.4f}")
+        values = [r[key] for r in rows if key in r]  # (a fallback has no remesh time)
+        if values:
+            print(f"median {key}: {statistics.median(values):.4f} ({len(values)} pictures)")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return rows
