@@ -55,8 +55,9 @@ import shapely
 import torch
 from threadpoolctl import threadpool_limits
 
-from ..groups import get_group, group_names
+from ..groups import GroupSpec, get_group, group_names
 from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
+from ..tile.bounds import MIN_AREA_RATIO, representable_margin
 from ..tile.checks import check_tile
 from ..tile.embedding import (
     circulation_matrix,
@@ -64,7 +65,7 @@ from ..tile.embedding import (
     tutte_system,
     weight_range_bounds,
 )
-from ..tile.mesh import _shape_corners, make_mesh
+from ..tile.mesh import TileMesh, _shape_corners, make_mesh
 from .outline import (
     _shift_scores,
     as_outline,
@@ -148,7 +149,7 @@ class FitConfig:
         weight_range_bounds(self.weight_range)  # raises unless 0 < lo < hi, finite
         self.weight_range = tuple(float(x) for x in self.weight_range)
 
-    def resolution_for(self, group) -> int:
+    def resolution_for(self, group: GroupSpec | str) -> int:
         """Mesh resolution: ``mesh_resolution``, or the one whose boundary loop has about
         ``boundary_vertices`` vertices (so that triangles, squares and hexagons cost
         alike)."""
@@ -176,7 +177,7 @@ class FitResult:
     """
 
     group: str
-    mesh: object
+    mesh: TileMesh
     theta: np.ndarray
     lattice_params: np.ndarray
     V: np.ndarray
@@ -243,7 +244,7 @@ class BoundarySpace:
         return v - self.N @ (self.N.T @ v)
 
 
-def boundary_space(mesh, group) -> BoundarySpace:
+def boundary_space(mesh: TileMesh, group: GroupSpec | str) -> BoundarySpace:
     """The affine space of boundaries that satisfy ``group``'s boundary conditions."""
     group = get_group(group)
     s = tutte_system(mesh, group)
@@ -278,7 +279,7 @@ def _setup(group: str, resolution: int):
 _CIRCULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _circulation(mesh, group: str):
+def _circulation(mesh: TileMesh, group: str) -> sp.csr_matrix:
     """The circulation matrix (E, F) of the balanced Laplacian on ``mesh``, made once per
     mesh."""
     if mesh not in _CIRCULATIONS:
@@ -574,11 +575,11 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
         first = distinct(simple_pool, 2 * n_simple)
         rest = distinct(cands, 2 * (keep - min(n_simple, len(first))), first)
         chosen, flags = first + rest, [True] * len(first) + [False] * len(rest)
-    out = _refine_corners(space, kind, Wd, chosen, refine, 0.5 / offsets, angle_step, tw,
-                          flags, sub)
+    out = _refine_corners(space, kind, Wd, chosen, rounds=refine, step=0.5 / offsets,
+                          angle_step=angle_step, tw=tw, simple=flags, sub=sub)
     if match:
-        out = [_match_vertices(space, kind, Wd, s, _rotations(np.array(s.rotation)), match,
-                               tw) for s in out]
+        out = [_match_vertices(space, kind, Wd, s, _rotations(np.array(s.rotation)),
+                               iters=match, tw=tw) for s in out]
     # the starts of each kind, best first; none twice (two placements may converge)
     result = []
     groups = [[s for s, f in zip(out, flags) if f], [s for s, f in zip(out, flags) if not f]] \
@@ -595,14 +596,27 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
     return sorted(result, key=lambda s: s.score)
 
 
-def _refine_corners(space, kind, Wd, starts: list, rounds: int, step: float,
-                    angle_step: float = 0.0, tw=None, simple=None, sub: int = 1) -> list:
+_MOVES = (-1, 1, -2, 2)
+"""Moves of a coordinate in the corner descent, in steps, tried in turn, each from the
+start's best so far."""
+_REACH = (-3, -2, -1, 1, 2, 3)
+"""Every offset (in steps, from where a coordinate's moves begin) that :data:`_MOVES`
+can reach."""
+
+
+def _refine_corners(space: BoundarySpace, kind: str, Wd: np.ndarray, starts: list,
+                    rounds: int, step: float, angle_step: float = 0.0, tw=None,
+                    simple=None, sub: int = 1) -> list:
     """Coordinate descent on the corner parameters (and, for the stretch lattices, the
     rotation before the stretch, kept in [0, pi)) of several starts at once, halving a
     start's steps when none of its moves improves.  Each coordinate tries the moves -1,
-    +1, -2, +2 steps in turn, each from the start's best so far (one batch over all the
-    starts per move).  ``simple`` (one flag per start): its moves may not make the
-    boundary self-intersect."""
+    +1, -2, +2 steps in turn, each from the start's best so far.  ``simple`` (one flag
+    per start): its moves may not make the boundary self-intersect.
+
+    The moves' outcomes depend only on where they land, so every offset they can reach
+    (:data:`_REACH`) is solved in one batch over all the starts and the four moves are
+    then replayed in turn (:func:`_replay_moves`): the descent of one move at a time,
+    with one batched solve per coordinate instead of four."""
     S = len(starts)
     if S == 0 or rounds == 0:
         return list(starts)
@@ -616,38 +630,66 @@ def _refine_corners(space, kind, Wd, starts: list, rounds: int, step: float,
     flags = np.zeros(S, dtype=bool) if simple is None else np.asarray(simple, dtype=bool)
     st = np.full(S, step)
     ast = np.full(S, angle_step)
+    reach = np.array(_REACH, dtype=np.float64)[:, None]               # (R, 1)
     for _ in range(rounds):
         improved = np.zeros(S, dtype=bool)
         for k in range(c + (1 if stretch else 0)):
-            for d in (-1.0, 1.0, -2.0, 2.0):
-                ct, ca = tau.copy(), ang.copy()
-                if k < c:
-                    ct[:, k] += d * st
-                else:
-                    ca = np.mod(ca + d * ast, np.pi)
-                ext = np.concatenate([ct, ct[:, :1] + 1.0], -1)
-                ok = np.all(np.diff(ext, axis=-1) > 1e-3, -1)
-                if not ok.any():
-                    continue
-                cs, cx, cL = _solve_starts(
-                    space, kind, _target_at(Wd, _params_from_corners(space, ct[ok])),
-                    _rotations(ca[ok]) if stretch else None, tw, sub)
-                idx = np.nonzero(ok)[0]
-                better = cs < score[idx]
-                test = better & flags[idx]
-                if test.any():
-                    better[test] = _are_simple(cx[test])
-                if better.any():
-                    i = idx[better]
-                    tau[i], ang[i], score[i] = ct[i], ca[i], cs[better]
-                    x[i], L[i] = cx[better], cL[better]
-                    improved[i] = True
+            ct = np.broadcast_to(tau, (len(_REACH), S, c)).copy()     # (R, S, c)
+            ca = np.broadcast_to(ang, (len(_REACH), S)).copy()
+            if k < c:
+                ct[:, :, k] += reach * st
+            else:
+                ca = np.mod(ca + reach * ast, np.pi)
+            ext = np.concatenate([ct, ct[..., :1] + 1.0], -1)
+            ok = np.all(np.diff(ext, axis=-1) > 1e-3, -1)             # (R, S)
+            if not ok.any():
+                continue
+            cs = np.full(ok.shape, np.inf)
+            cx = np.zeros(ok.shape + x.shape[1:])
+            cL = np.zeros(ok.shape + (2, 2))
+            cs[ok], cx[ok], cL[ok] = _solve_starts(
+                space, kind, _target_at(Wd, _params_from_corners(space, ct[ok])),
+                _rotations(ca[ok]) if stretch else None, tw, sub)
+            # a flagged start may not land on a self-intersecting boundary
+            test = flags[None, :] & (cs < score[None, :])
+            if test.any():
+                cs[test] = np.where(_are_simple(cx[test]), cs[test], np.inf)
+            j = _replay_moves(cs, score)
+            moved = j >= 0
+            if moved.any():
+                i = np.nonzero(moved)[0]
+                jm = j[moved]
+                tau[i], ang[i], score[i] = ct[jm, i], ca[jm, i], cs[jm, i]
+                x[i], L[i] = cx[jm, i], cL[jm, i]
+                improved |= moved
         st[~improved] *= 0.5
         ast[~improved] *= 0.5
     return [Start(float(score[i]), x[i], L[i], tau[i], float(ang[i])) for i in range(S)]
 
 
-def _match_vertices(space, kind, Wd, s: Start, R, iters: int, tw=None) -> Start:
+def _replay_moves(cs: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """The moves :data:`_MOVES` of one coordinate made in turn, each kept when it lands
+    closer than the start's best so far: ``cs`` (R, S) the scores at the offsets
+    :data:`_REACH` (infinity where a move may not land), ``score`` (S,) where the moves
+    begin.  Returns the index into ``_REACH`` of where each start ends, -1 where none of
+    its moves was kept."""
+    S = len(score)
+    where = {o: r for r, o in enumerate(_REACH)}
+    off = np.zeros(S, dtype=np.int64)
+    best = score.copy()
+    cols = np.arange(S)
+    for d in _MOVES:
+        to = off + d
+        r = np.array([where.get(int(t), -1) for t in to])
+        # offset 0 is where the moves began: never closer than the best so far
+        cand = np.where(r >= 0, cs[np.maximum(r, 0), cols], np.inf)
+        better = cand < best
+        off[better], best[better] = to[better], cand[better]
+    return np.array([where.get(int(o), -1) for o in off])
+
+
+def _match_vertices(space: BoundarySpace, kind: str, Wd: np.ndarray, s: Start, R: np.ndarray,
+                    iters: int, tw: np.ndarray | None = None) -> Start:
     """Free the vertices between the corners: each moves to the target point nearest to
     its solved position (within its neighbours' span, order kept), then solve again
     (a few rounds of an order-preserving ICP; kept while the residual drops)."""
@@ -706,12 +748,12 @@ def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
 class _Stage:
     """A group's global start, before the refinement."""
 
-    group: object
+    group: GroupSpec
     target: np.ndarray
-    mesh: object
+    mesh: TileMesh
     space: BoundarySpace
     kind: str
-    starts: list
+    starts: list[Start]
     seconds: float
     samples: np.ndarray = None    # the target's procrustes samples (n_samples, centred)
 
@@ -734,9 +776,11 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
     mesh, space = _setup(g.name, cfg.resolution_for(g))
     kind = lattice_kind(g) if cfg.lattice else "none"
     sampling = sampling or _target_sampling(target)
-    starts = global_starts(space, kind, target, cfg.offsets, cfg.rotations,
-                           cfg.refine_corners, cfg.starts, cfg.match_vertices,
-                           cfg.simple_starts, sampling, cfg.start_phases)
+    starts = global_starts(space, kind, target, offsets=cfg.offsets,
+                           rotations=cfg.rotations, refine=cfg.refine_corners,
+                           keep=cfg.starts, match=cfg.match_vertices,
+                           simple=cfg.simple_starts, sampling=sampling,
+                           sub=cfg.start_phases)
     samples = sampling[1] if cfg.n_samples == len(sampling[1]) else target_samples(
         target, cfg.n_samples)
     return _Stage(g, target, mesh, space, kind, starts, time.perf_counter() - t0, samples)
@@ -818,10 +862,17 @@ class _Tile:
         x = factors.solve()
         return x, factors, cache
 
-    def value_grad(self, theta, phi, lat, loss):
-        """``loss(P) -> (value, dvalue/dP)`` on the loop (b,2) of the deformed tile:
-        returns (value, g_theta, g_phi, g_lat)."""
-        x, factors, cache = self.solve(theta, phi)
+    def representable(self, x: np.ndarray, lat) -> bool:
+        """Whether the tile x (2n,), deformed by the lattice map of ``lat`` (None: the
+        canonical tile), is held by float64: no triangle below ``MIN_AREA_RATIO`` of the
+        mean and not stretched past ``MAX_EXTENT_RATIO`` (what :func:`check_tile` asks)."""
+        V = x.reshape(-1, 2) @ self.lattice(lat).T
+        return representable_margin(self.mesh, V) >= MIN_AREA_RATIO
+
+    def value_grad(self, solved, lat, loss):
+        """``loss(P) -> (value, dvalue/dP)`` on the loop (b,2) of the deformed tile, given
+        ``solved = solve(theta, phi)``: returns (value, g_theta, g_phi, g_lat)."""
+        x, factors, cache = solved
         V = x.reshape(-1, 2)
         A = self.lattice(lat)
         Vl = V[self.loop]
@@ -839,77 +890,124 @@ class _Tile:
         return value, g_theta, g_phi, g_lat
 
 
-def _explore(stage: _Stage, cfg: FitConfig, budget=None) -> list[dict]:
-    """Every start of ``stage`` followed (``fit_steps`` steps: the embedding's boundary
-    pulled onto the start's, vertex by vertex) and refined ``explore_steps`` steps; the
-    runs, best first."""
+@dataclass(eq=False)
+class _Run:
+    """One start of a group followed and refined: the tile's parameters (updated in
+    place by the optimiser), the optimiser and how far the run has come."""
+
+    start: Start
+    tile: _Tile
+    theta: np.ndarray              # (E,)
+    phi: np.ndarray | None         # (F,) face potential (translation groups) or None
+    lat: np.ndarray                # lattice parameters, (0,) when the lattice is fixed
+    opt: _Adam | None = None       # of the procrustes stage (theta, phi, lattice)
+    shift: float | None = None     # sub-sample phase of the tile outline (best_phase)
+    loss: float = np.inf           # procrustes loss at the last step
+    steps: int = 0                 # procrustes steps made
+    before: list = field(default_factory=list)  # (parameter, its value before the step)
+
+    def params(self, lattice: bool = True) -> list:
+        """The arrays the optimiser moves: theta, the potential, the lattice."""
+        return [self.theta] + ([self.phi] if self.phi is not None else []) + (
+            [self.lat] if lattice and self.tile.n_lat else [])
+
+    def step(self, opt: _Adam, grads: list, params: list):
+        """One step of ``opt`` on ``params``, remembered for :meth:`solve`'s guard."""
+        self.before = [(p, p.copy()) for p in params]
+        opt.step(grads)
+
+    def solve(self, lattice: bool = True):
+        """``tile.solve`` at the run's parameters, kept representable in float64 under the
+        lattice map (``lattice``): a last step that left the tile not representable is
+        halved, up to ten times, then undone (as :func:`~escherkit.tile.embedding.safe_step`
+        does for the optimiser; a legal lattice map can stretch a valid tile past the
+        extent bound).  Costs nothing extra while the steps are fine."""
+        lat = self.lat if lattice and self.tile.n_lat else None
+        solved = self.tile.solve(self.theta, self.phi)
+        for k in range(11):
+            if not self.before or self.tile.representable(solved[0], lat):
+                break
+            for p, b in self.before:
+                p[...] = b if k == 10 else 0.5 * (p + b)
+            solved = self.tile.solve(self.theta, self.phi)
+        self.before = []
+        return solved
+
+
+def _decayed(opt: _Adam, k: int, total: int, lr_end: float):
+    """Set ``opt``'s rates to their start decayed linearly to ``lr_end`` of it over
+    ``total`` steps, at step ``k``."""
+    decay = 1.0 - (1.0 - lr_end) * k / max(total, 1)
+    opt.rates = [r * decay for r in opt.base]
+
+
+def _follow(run: _Run, steps: int, cfg: FitConfig):
+    """``steps`` steps pulling the embedding's boundary onto the start's, vertex by
+    vertex (in the canonical frame, no lattice; a well-conditioned loss)."""
+    xs = run.start.x
+    b = len(xs)
+    scale2 = float(((xs - xs.mean(0)) ** 2).sum(1).mean())
+
+    def follow(P):
+        d = P - xs
+        return float((d ** 2).sum(1).mean() / scale2), (2.0 / (b * scale2)) * d
+
+    params = run.params(lattice=False)
+    opt = _Adam(params, [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []))
+    for k in range(steps):
+        _decayed(opt, k, steps, cfg.lr_end)
+        _, g_theta, g_phi, _ = run.tile.value_grad(run.solve(lattice=False), None, follow)
+        run.step(opt, [g_theta] + ([g_phi] if run.phi is not None else []), params)
+    run.solve(lattice=False)   # the last step judged too
+
+
+def _explore(stage: _Stage, cfg: FitConfig) -> list[_Run]:
+    """Every start of ``stage`` followed (``fit_steps`` steps, :func:`_follow`) and
+    refined ``explore_steps`` steps; the runs, best first."""
     tile = _Tile(stage, cfg)
-    b = len(stage.space.loop)
     runs = []
     for s in stage.starts:
-        theta = np.zeros(stage.mesh.n_edges)
-        phi = np.zeros(len(stage.mesh.faces)) if tile.C is not None else None
-        lat = _lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0)
-        xs = s.x
-        scale2 = float(((xs - xs.mean(0)) ** 2).sum(1).mean())
-
-        def follow(P, xs=xs, scale2=scale2):     # in the canonical frame (no lattice)
-            d = P - xs
-            return float((d ** 2).sum(1).mean() / scale2), (2.0 / (b * scale2)) * d
-
-        params, rates = [theta], [cfg.lr]
-        if phi is not None:
-            params.append(phi)
-            rates.append(cfg.lr_potential)
-        opt = _Adam(params, rates)
-        for k in range(cfg.fit_steps):
-            decay = 1.0 - (1.0 - cfg.lr_end) * k / max(cfg.fit_steps, 1)
-            opt.rates = [r * decay for r in opt.base]
-            _, g_theta, g_phi, _ = tile.value_grad(theta, phi, None, follow)
-            opt.step([g_theta] + ([g_phi] if phi is not None else []))
-        params, rates = [theta], [cfg.lr]
-        if phi is not None:
-            params.append(phi)
-            rates.append(cfg.lr_potential)
-        if tile.n_lat:
-            params.append(lat)
-            rates.append(cfg.lr_lattice)
-        runs.append({"start": s, "theta": theta, "phi": phi, "lat": lat, "tile": tile,
-                     "opt": _Adam(params, rates), "shift": None, "loss": np.inf,
-                     "steps": 0})
+        run = _Run(start=s, tile=tile, theta=np.zeros(stage.mesh.n_edges),
+                   phi=np.zeros(len(stage.mesh.faces)) if tile.C is not None else None,
+                   lat=_lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0))
+        _follow(run, cfg.fit_steps, cfg)
+        rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
+            [cfg.lr_lattice] if tile.n_lat else [])
+        run.opt = _Adam(run.params(), rates)
+        runs.append(run)
     _refine_runs(stage, runs, min(cfg.explore_steps, cfg.steps), cfg)
-    runs.sort(key=lambda r: r["loss"])
+    runs.sort(key=lambda r: r.loss)
     return runs
 
 
-def _refine_runs(stage: _Stage, runs: list, steps: int, cfg: FitConfig):
+def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
     """``steps`` more steps of each run on the procrustes distance to the target
     (Adam; the rates decay linearly to ``lr_end`` of their start over ``cfg.steps``;
-    the sub-sample phase of the tile outline found again every 5 steps)."""
+    the sub-sample phase of the tile outline found again every 5 steps; every tile kept
+    representable under its lattice map, :meth:`_Run.solve`)."""
     W = stage.samples
     n = cfg.n_samples
     for run in runs:
-        tile = run["tile"]
+        params = run.params()
         for _ in range(steps):
-            decay = 1.0 - (1.0 - cfg.lr_end) * run["steps"] / max(cfg.steps, 1)
-            run["opt"].rates = [r * decay for r in run["opt"].base]
-            recompute = run["steps"] % 5 == 0 or run["shift"] is None
+            _decayed(run.opt, run.steps, cfg.steps, cfg.lr_end)
+            recompute = run.steps % 5 == 0 or run.shift is None
 
             def loss(P, run=run, recompute=recompute):
                 if recompute:
-                    run["shift"] = best_phase(P, W)[1]
-                return procrustes_value_grad(P, W, n, run["shift"])
+                    run.shift = best_phase(P, W)[1]
+                return procrustes_value_grad(P, W, n, run.shift)
 
-            value, g_theta, g_phi, g_lat = tile.value_grad(run["theta"], run["phi"],
-                                                           run["lat"], loss)
-            grads = [g_theta] + ([g_phi] if run["phi"] is not None else []) + (
-                [g_lat] if tile.n_lat else [])
-            run["opt"].step(grads)
-            run["steps"] += 1
-            run["loss"] = value
+            value, g_theta, g_phi, g_lat = run.tile.value_grad(run.solve(), run.lat, loss)
+            grads = [g_theta] + ([g_phi] if run.phi is not None else []) + (
+                [g_lat] if run.tile.n_lat else [])
+            run.step(run.opt, grads, params)
+            run.steps += 1
+            run.loss = value
 
 
-def _result(stage: _Stage, runs: list, cfg: FitConfig, t_refine: float = 0.0) -> FitResult:
+def _result(stage: _Stage, runs: list[_Run], cfg: FitConfig,
+            t_refine: float = 0.0) -> FitResult:
     """The best run of ``stage`` as a checked :class:`FitResult` (its history one row per
     run)."""
     t0 = time.perf_counter()
@@ -917,23 +1015,23 @@ def _result(stage: _Stage, runs: list, cfg: FitConfig, t_refine: float = 0.0) ->
     history = []
     best = None
     for si, run in enumerate(runs):
-        x, _, _ = run["tile"].solve(run["theta"], run["phi"])
+        x, _, _ = run.solve()
         V = x.reshape(-1, 2)
-        A = run["tile"].lattice(run["lat"])
+        A = run.tile.lattice(run.lat)
         dist = procrustes_distance((V @ A.T)[space.loop], target, cfg.n_samples)
-        start_dist = procrustes_distance(run["start"].x @ A.T, target, cfg.n_samples)
-        history.append({"start": si, "start_score": run["start"].score,
+        start_dist = procrustes_distance(run.start.x @ A.T, target, cfg.n_samples)
+        history.append({"start": si, "start_score": run.start.score,
                         "start_distance": start_dist, "distance": dist,
-                        "steps": run["steps"]})
+                        "steps": run.steps})
         if best is None or dist < best[0]:
             best = (dist, run, V, A, start_dist)
     dist, run, V, A, start_dist = best
     report = check_tile(mesh, g, V)
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
-    lat = run["lat"] if run["tile"].n_lat else np.zeros(n_lattice_params(g))
-    potential = None if run["phi"] is None else run["phi"].copy()
+    lat = run.lat if run.tile.n_lat else np.zeros(n_lattice_params(g))
+    potential = None if run.phi is None else run.phi.copy()
     seconds = stage.seconds + t_refine + time.perf_counter() - t0
-    return FitResult(g.name, mesh, run["theta"].copy(), np.array(lat, dtype=np.float64), V,
+    return FitResult(g.name, mesh, run.theta.copy(), np.array(lat, dtype=np.float64), V,
                      phi, dist, start_dist, report.ok, seconds, cfg, history,
                      potential=potential)
 
@@ -961,28 +1059,13 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         stages = [_global_stage(target, name, cfg, sampling) for name in groups]
         order = sorted(range(len(stages)), key=lambda i: stages[i].score)
         quota = cfg.refine_groups or len(stages)
-        rest = min(cfg.explore_steps, cfg.steps)
         rows: dict[int, dict] = {}
         best = None
         done = 0
         while done < len(order) and (best is None or done < quota):
             batch = order[done:max(quota, done + 1)]
             done += len(batch)
-            explored = {}
-            for i in batch:
-                t0 = time.perf_counter()
-                explored[i] = (_explore(stages[i], cfg), time.perf_counter() - t0)
-            # the runs closest after the exploration, over all these groups, go on
-            pool = sorted(((r["loss"], i, k) for i, (runs, _) in explored.items()
-                           for k, r in enumerate(runs)), key=lambda t: t[0])
-            finish = pool[:cfg.finish] if cfg.finish else pool
-            for _, i, k in finish:
-                t0 = time.perf_counter()
-                _refine_runs(stages[i], [explored[i][0][k]], cfg.steps - rest, cfg)
-                explored[i] = (explored[i][0], explored[i][1] + time.perf_counter() - t0)
-            for i in batch:
-                runs, seconds = explored[i]
-                r = _result(stages[i], runs, cfg, seconds)
+            for i, r in zip(batch, _fit_batch([stages[i] for i in batch], cfg)):
                 rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
                            "start_score": stages[i].score_or_none,
                            "start_distance": r.start_distance,
@@ -1005,3 +1088,24 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))
     return best, table
+
+
+def _fit_batch(stages: list[_Stage], cfg: FitConfig) -> list[FitResult]:
+    """Every start of each stage explored; of all their runs the ``cfg.finish`` closest
+    (0: the best of each stage) refined to the end; the best run of each stage as a
+    result."""
+    explored, seconds = [], []
+    for st in stages:
+        t0 = time.perf_counter()
+        explored.append(_explore(st, cfg))
+        seconds.append(time.perf_counter() - t0)
+    # the runs closest after the exploration, over all these groups, go on
+    pool = sorted(((r.loss, i, k) for i, runs in enumerate(explored)
+                   for k, r in enumerate(runs)), key=lambda t: t[0])
+    finish = pool[:cfg.finish] if cfg.finish else [(0.0, i, 0) for i in range(len(stages))]
+    rest = cfg.steps - min(cfg.explore_steps, cfg.steps)
+    for _, i, k in finish:
+        t0 = time.perf_counter()
+        _refine_runs(stages[i], [explored[i][k]], rest, cfg)
+        seconds[i] += time.perf_counter() - t0
+    return [_result(st, runs, cfg, s) for st, runs, s in zip(stages, explored, seconds)]
