@@ -1,19 +1,24 @@
-"""Escherization on held-out outlines: procrustes distance, validity and time per target.
+"""Escherization on held-out targets: procrustes distance, validity and time per target.
 
-For every outline of ``benchmarks/heldout`` (see its README; never used for tuning) the
-fit tries every group whose tile can change shape (``--group auto``) with the default
-settings and keeps the best valid tile.  Printed per target: the group chosen, its
-procrustes distance, validity, the time of the global stage (every group) and of the
-refinement, then the medians and a breakdown (meshing, global stage, refinement,
-saving).
+For every outline of ``benchmarks/heldout`` (see its README; never used for tuning), or
+every picture of a folder such as ``benchmarks/heldout_pictures`` (``--targets``; PNG,
+JPEG, WebP: the outline of the figure), the fit tries every group whose tile can change
+shape (``--group auto``) with the default settings and keeps the best valid tile.
+Printed per target: the group chosen, its procrustes distance, validity, the time of the
+global stage (every group) and of the refinement; with ``--save`` also the saved tile's
+quality (slivers, texture stretch, and for pictures the colour error) and the time of
+saving.  Then the medians and a breakdown: meshing (once per process), global stage,
+refinement, and with ``--save`` the clean interior, the inverse (parameters), the
+picture map and the writing of the folder.
 
 Two references run in the same process:
 
-- ``--previous`` (default on): the method of commit ``PREVIOUS`` (before issue 20's
-  speed work), its modules read from git and run on the same targets: the ratio of its
-  time to ours, and its distance beside ours.  Its distance is measured with its own
-  procrustes distance (whole-sample shifts); ours is also given in that measure
-  (``old-measure``), so that the two are compared on one scale.
+- ``--previous COMMIT`` (default ``PREVIOUS``, the state before the last speed work;
+  ``--no-previous`` to skip): the fit of that commit, its ``fit/escherize.py`` and
+  ``fit/outline.py`` read from git and run on the same targets against this checkout's
+  other modules: the ratio of its time to ours, and its distance beside ours.  Its
+  distance is measured with its own procrustes distance; ours is also given in that
+  measure (``old-measure``), so that the two are compared on one scale.
 - ``--rest``: the fit without the global start and the lattice (the rest tile refined by
   the same loss, the issue's prototype), on the group the full method chose.
 
@@ -51,22 +56,36 @@ from escherkit.fit.escherize import (
     single_thread,
 )
 from escherkit.fit.outline import (
+    PICTURE_SUFFIXES,
     best_phase,
     canonical_start,
     load_outline,
+    picture_outline,
     resample_closed,
 )
+from escherkit.fit.saving import save_fit
 from escherkit.groups import get_group
+from escherkit.guidance.image_target import load_picture
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
 ROOT = Path(__file__).resolve().parent.parent
-#: the commit whose escherize is the "previous method" (the last before issue 20)
-PREVIOUS = "7f201be"
+#: the commit whose escherize is the "previous method" by default (the last before the
+#: second round of issue 20's speed work; commit 7f201be, escherkit 0.2, no longer runs
+#: against this checkout's modules)
+PREVIOUS = "2a23244"
 
 
 def heldout_targets(folder=HELDOUT) -> dict:
-    """``{name: (m,2) outline}`` of the held-out set."""
-    return {p.stem: load_outline(p) for p in sorted(Path(folder).glob("*.txt"))}
+    """``{name: (path, (m,2) outline, picture or None)}`` of a held-out folder: its
+    outline files (``*.txt``) and its pictures (the outline of the figure)."""
+    out = {}
+    for p in sorted(Path(folder).iterdir()):
+        if p.suffix == ".txt":
+            out[p.stem] = (p, load_outline(p), None)
+        elif p.suffix.lower() in PICTURE_SUFFIXES:
+            picture = load_picture(p)
+            out[p.stem] = (p, picture_outline(picture), picture)
+    return out
 
 
 def baseline_config(cfg: FitConfig) -> FitConfig:
@@ -92,7 +111,11 @@ def previous_method(commit: str = PREVIOUS):
         mod = types.ModuleType(full)
         mod.__package__, mod.__file__ = "escherkit.fit", f"<{commit}:escherkit/fit/{name}.py>"
         sys.modules[full] = mod
-        exec(compile(src, mod.__file__, "exec"), mod.__dict__)
+        try:
+            exec(compile(src, mod.__file__, "exec"), mod.__dict__)
+        except ImportError as err:   # the commit needs modules this checkout moved
+            print(f"previous method (commit {commit}) skipped: {err}")
+            return None
         mods[name] = mod
     return mods["escherize"], mods["outline"]
 
@@ -131,20 +154,124 @@ def time_import() -> float:
     return time.perf_counter() - t0
 
 
-def main(argv=None) -> list[dict]:
+def _arguments(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--targets", default=str(HELDOUT), help="folder of outline files")
+    ap.add_argument("--targets", default=str(HELDOUT),
+                    help="folder of outline files and/or pictures")
     ap.add_argument("--groups", default="auto", help="comma-separated groups or auto")
     ap.add_argument("--steps", type=int, default=None, help="refinement steps per group")
     ap.add_argument("--quick", action="store_true", help="2 targets, 2 groups, few steps")
-    ap.add_argument("--no-previous", action="store_true",
-                    help=f"skip the previous method (commit {PREVIOUS})")
+    ap.add_argument("--previous", default=PREVIOUS, help="commit of the previous method")
+    ap.add_argument("--no-previous", action="store_true", help="skip the previous method")
     ap.add_argument("--rest", action="store_true", help="also fit the rest-tile reference")
     ap.add_argument("--no-baseline", action="store_true", help="skip both references")
     ap.add_argument("--cli", type=int, default=0, help="time the CLI on this many targets")
     ap.add_argument("--json", help="also write the rows to this JSON file")
-    ap.add_argument("--save", help="save each winner as a run folder under this folder")
-    args = ap.parse_args(argv)
+    ap.add_argument("--save", help="save each winner as a run folder under this folder "
+                    "(adds its quality and the saving's time)")
+    return ap.parse_args(argv)
+
+
+def _save_row(best, table, path, picture, outline, out: Path) -> dict:
+    """Save the winner as a run folder; its quality and the saving's seconds."""
+    t0 = time.perf_counter()
+    save_fit(best, out, str(path), table, picture=picture, outline=outline, overwrite=True)
+    seconds = time.perf_counter() - t0
+    result = json.loads((out / "result.json").read_text())
+    q, parts = result.get("quality", {}), result.get("save_seconds", {})
+    return {"save_s": seconds, "slivers": q.get("slivers"), "stretch": q.get("stretch"),
+            "stretch_above_4": q.get("stretch_above_4"),
+            "colour_error": q.get("colour_error"), "save_parts": parts}
+
+
+def _fit_row(name, path, P, picture, groups, cfg, previous, prev_cfg, args) -> dict:
+    """One target: ours (and the references) fitted, the row of numbers."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    best, table = escherize_groups(P, groups, cfg)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    glob = sum(r["global_seconds"] for r in table)
+    loop = best.tile[best.mesh.boundary_loop]
+    row = {"target": name, "points": len(P), "group": best.group,
+           "distance": best.distance, "valid": bool(best.valid), "wall_s": wall,
+           "cpu_s": cpu, "global_s": glob, "refine_s": wall - glob,
+           "sampling_residual": sampling_residual(loop, P, cfg.n_samples), "groups": table}
+    if previous is not None:
+        row["old_measure"] = previous[1].procrustes_distance(loop, P, cfg.n_samples)
+        t1 = time.perf_counter()
+        pb, _ = previous[0].escherize_groups(P, groups, prev_cfg)
+        row.update(prev_group=pb.group, prev_distance=pb.distance,
+                   prev_wall_s=time.perf_counter() - t1, prev_valid=bool(pb.valid))
+    if args.rest and not args.no_baseline:
+        row["rest_distance"] = fit_group(P, best.group, baseline_config(cfg)).distance
+    if args.save:
+        row.update(_save_row(best, table, path, picture, P, Path(args.save) / name))
+    return row
+
+
+def _line(row: dict, previous: bool, save: bool) -> str:
+    def num(key, fmt, width):
+        v = row.get(key)
+        return f"{'' if v is None else format(v, fmt):>{width}s}"
+
+    text = (f"{row['target']:16s} {row['points']:4d} {row['group']:>12s} "
+            f"{row['distance']:9.4f} {num('old_measure', '9.4f', 9)} {str(row['valid']):>6s} "
+            f"{row['global_s']:7.2f} {row['refine_s']:7.2f} {row['wall_s']:7.2f}")
+    if save:
+        text += (f" {num('slivers', '7.1%', 7)} {num('stretch', '7.2f', 7)} "
+                 f"{num('colour_error', '7.3f', 7)} {num('save_s', '6.2f', 6)}")
+    if previous:
+        text += (f" {row['prev_group']:>12s} {row['prev_distance']:8.4f} "
+                 f"{row['prev_wall_s']:7.1f} {row['prev_wall_s'] / row['wall_s']:6.2f}")
+    return text
+
+
+def _header(previous: bool, save: bool) -> str:
+    head = (f"{'target':16s} {'pts':>4s} {'group':>12s} {'distance':>9s} {'old-meas':>9s} "
+            f"{'valid':>6s} {'global':>7s} {'refine':>7s} {'wall s':>7s}")
+    if save:
+        head += f" {'slivers':>7s} {'stretch':>7s} {'colour':>7s} {'save s':>6s}"
+    if previous:
+        head += f" {'prev grp':>12s} {'prev d':>8s} {'prev s':>7s} {'ratio':>6s}"
+    return head
+
+
+def _summary(rows: list, meshing: float, args, commit: str | None):
+    med = statistics.median
+    d = [r["distance"] for r in rows]
+    print(f"median procrustes distance {med(d):.4f} (mean {np.mean(d):.4f}, max {max(d):.4f}); "
+          f"all valid: {all(r['valid'] for r in rows)}; median time "
+          f"{med(r['wall_s'] for r in rows):.2f} s wall, {med(r['cpu_s'] for r in rows):.2f} s "
+          "CPU per target")
+    parts = ""
+    if args.save:
+        keys = sorted({k for r in rows for k in r["save_parts"]})
+        parts = ", saving " + f"{med(r['save_s'] for r in rows):.2f} (" + ", ".join(
+            f"{k} {med(r['save_parts'].get(k, 0.0) for r in rows):.2f}" for k in keys) + ")"
+    print(f"breakdown (median s per target): meshing {meshing:.2f} (once per process), global "
+          f"stage {med(r['global_s'] for r in rows):.2f}, refinement "
+          f"{med(r['refine_s'] for r in rows):.2f}{parts}")
+    if args.save:
+        def m(key):
+            v = [r[key] for r in rows if r.get(key) is not None]
+            return f"{med(v):.3g}" if v else "-"
+        print(f"saved tiles (median): slivers {m('slivers')}, texture stretch {m('stretch')}, "
+              f"area beyond 4:1 {m('stretch_above_4')}, colour error {m('colour_error')}")
+    print(f"sampling residual (target samples slid by 1/4..3/4 sample): median "
+          f"{med(r['sampling_residual'] for r in rows):.1e}, max "
+          f"{max(r['sampling_residual'] for r in rows):.1e}")
+    if commit is not None:
+        ratios = [r["prev_wall_s"] / r["wall_s"] for r in rows]
+        pd = [r["prev_distance"] for r in rows]
+        om = [r["old_measure"] for r in rows]
+        print(f"previous method (commit {commit}): median distance {med(pd):.4f} (ours in its "
+              f"measure {med(om):.4f}), median time {med(r['prev_wall_s'] for r in rows):.2f} s; "
+              f"time ratio previous/ours: median {med(ratios):.2f}x (min {min(ratios):.2f}x); "
+              f"ours closer (its measure) on {sum(o <= p for o, p in zip(om, pd))} of {len(rows)}"
+              f", farther by more than 1e-4 on {sum(o > p + 1e-4 for o, p in zip(om, pd))}")
+
+
+def main(argv=None) -> list[dict]:
+    args = _arguments(argv)
     folder = Path(args.targets)
     targets = heldout_targets(folder)
     groups = shape_groups() if args.groups == "auto" else args.groups.split(",")
@@ -156,9 +283,9 @@ def main(argv=None) -> list[dict]:
     if args.steps is not None:
         kw["steps"] = args.steps
     cfg = FitConfig(**kw)
-    previous = None if (args.no_previous or args.no_baseline) else previous_method()
-    if previous is not None:
-        prev_cfg = previous[0].FitConfig(**kw)
+    previous = None if (args.no_previous or args.no_baseline) else previous_method(
+        args.previous)
+    prev_cfg = previous[0].FitConfig(**kw) if previous is not None else None
     print(f"{len(targets)} targets from {folder.name}, groups: {', '.join(groups)}; "
           f"load average {_loadavg()} on {os.cpu_count()} cores")
     # meshing: every group's mesh, Tutte system and null space, once per process
@@ -167,73 +294,18 @@ def main(argv=None) -> list[dict]:
         for g in groups:
             _setup(get_group(g).name, cfg.resolution_for(g))
     meshing = time.perf_counter() - t0
-    head = (f"{'target':16s} {'pts':>4s} {'group':>12s} {'distance':>9s} {'old-meas':>9s} "
-            f"{'valid':>6s} {'global':>7s} {'refine':>7s} {'wall s':>7s}")
-    if previous is not None:
-        head += f" {'prev grp':>12s} {'prev d':>8s} {'prev s':>7s} {'ratio':>6s}"
-    print(head)
+    print(_header(previous is not None, bool(args.save)))
     rows = []
-    for name, P in targets.items():
-        t0, c0 = time.perf_counter(), time.process_time()
-        best, table = escherize_groups(P, groups, cfg)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        glob = sum(r["global_seconds"] for r in table)
-        loop = best.tile[best.mesh.boundary_loop]
-        row = {"target": name, "points": len(P), "group": best.group,
-               "distance": best.distance, "valid": bool(best.valid), "wall_s": wall,
-               "cpu_s": cpu, "global_s": glob, "refine_s": wall - glob,
-               "sampling_residual": sampling_residual(loop, P, cfg.n_samples),
-               "groups": table}
-        line = ""
-        if previous is not None:
-            row["old_measure"] = previous[1].procrustes_distance(loop, P, cfg.n_samples)
-            t1 = time.perf_counter()
-            pb, _ = previous[0].escherize_groups(P, groups, prev_cfg)
-            row.update(prev_group=pb.group, prev_distance=pb.distance,
-                       prev_wall_s=time.perf_counter() - t1, prev_valid=bool(pb.valid))
-            line = (f" {pb.group:>12s} {pb.distance:8.4f} {row['prev_wall_s']:7.1f} "
-                    f"{row['prev_wall_s'] / wall:6.1f}")
-        if args.rest and not args.no_baseline:
-            row["rest_distance"] = fit_group(P, best.group, baseline_config(cfg)).distance
-        if args.save:
-            from escherkit.fit.escherize import save_fit
-
-            t1 = time.perf_counter()
-            save_fit(best, Path(args.save) / name, None, table, overwrite=True)
-            row["save_s"] = time.perf_counter() - t1
-        rows.append(row)
-        om = row.get("old_measure")
-        print(f"{name:16s} {len(P):4d} {best.group:>12s} {best.distance:9.4f} "
-              f"{'' if om is None else f'{om:9.4f}':>9s} {str(best.valid):>6s} {glob:7.2f} "
-              f"{wall - glob:7.2f} {wall:7.2f}{line}", flush=True)
-    med = statistics.median
-    d = [r["distance"] for r in rows]
-    print(f"median procrustes distance {med(d):.4f} (mean {np.mean(d):.4f}, max {max(d):.4f}); "
-          f"all valid: {all(r['valid'] for r in rows)}; median time "
-          f"{med(r['wall_s'] for r in rows):.2f} s wall, {med(r['cpu_s'] for r in rows):.2f} s "
-          "CPU per target")
-    print(f"breakdown (median s per target): meshing {meshing:.2f} (once per process), global "
-          f"stage {med(r['global_s'] for r in rows):.2f}, refinement "
-          f"{med(r['refine_s'] for r in rows):.2f}"
-          + (f", saving {med(r['save_s'] for r in rows):.2f}" if args.save else ""))
-    print(f"sampling residual (target samples slid by 1/4..3/4 sample): median "
-          f"{med(r['sampling_residual'] for r in rows):.1e}, max "
-          f"{max(r['sampling_residual'] for r in rows):.1e}")
-    if previous is not None:
-        ratios = [r["prev_wall_s"] / r["wall_s"] for r in rows]
-        pd = [r["prev_distance"] for r in rows]
-        om = [r["old_measure"] for r in rows]
-        print(f"previous method (commit {PREVIOUS}): median distance {med(pd):.4f} (ours in its "
-              f"measure {med(om):.4f}), median time {med(r['prev_wall_s'] for r in rows):.2f} s; "
-              f"time ratio previous/ours: median {med(ratios):.1f}x (min {min(ratios):.1f}x); "
-              f"ours closer (its measure) on {sum(o <= p for o, p in zip(om, pd))} of {len(rows)}")
+    for name, (path, P, picture) in targets.items():
+        rows.append(_fit_row(name, path, P, picture, groups, cfg, previous, prev_cfg, args))
+        print(_line(rows[-1], previous is not None, bool(args.save)), flush=True)
+    _summary(rows, meshing, args, None if previous is None else args.previous)
     if args.cli:
-        names = list(targets)[:args.cli]
-        cli = [time_cli(folder / f"{n}.txt") for n in names]
+        cli = [time_cli(path) for path, _, _ in list(targets.values())[:args.cli]]
         imp = time_import()
         print(f"CLI (escherize --group auto, start-up included) on {len(cli)} targets: median "
-              f"{med(cli):.2f} s wall (import of escherkit.cli alone {imp:.2f} s); load "
-              f"average {_loadavg()}")
+              f"{statistics.median(cli):.2f} s wall (import of escherkit.cli alone {imp:.2f} "
+              f"s); load average {_loadavg()}")
         for row, s in zip(rows, cli):
             row["cli_s"] = s
     if args.json:
