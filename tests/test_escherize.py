@@ -318,3 +318,107 @@ def test_fit_weights_are_the_embeddings_and_the_potential_moves():
         emb.potential.copy_(torch.from_numpy(r.potential))
         V = emb(torch.from_numpy(r.theta)).numpy()
     np.testing.assert_allclose(V, r.V, atol=1e-9)
+
+
+def _descent_one_move_at_a_time(space, kind, Wd, starts, rounds, step, angle_step, tw,
+                                simple):
+    """The corner descent written plainly: one start, one move, one solve at a time."""
+    from escherkit.fit.escherize import (
+        _are_simple,
+        _params_from_corners,
+        _rotations,
+        _solve_starts,
+        _target_at,
+    )
+
+    out = []
+    for s, flag in zip(starts, simple):
+        tau, ang, score, st, ast = s.tau.copy(), s.rotation, s.score, step, angle_step
+        for _ in range(rounds):
+            improved = False
+            for k in range(len(tau) + (1 if angle_step > 0 else 0)):
+                for d in (-1, 1, -2, 2):
+                    ct, ca = tau.copy(), ang
+                    if k < len(tau):
+                        ct[k] += d * st
+                    else:
+                        ca = (ca + d * ast) % np.pi
+                    if not np.all(np.diff(np.r_[ct, ct[0] + 1.0]) > 1e-3):
+                        continue
+                    w = _target_at(Wd, _params_from_corners(space, ct[None]))
+                    cs, cx, _ = _solve_starts(space, kind, w, _rotations(np.array([ca]))
+                                              if angle_step > 0 else None, tw)
+                    if cs[0] < score and (not flag or _are_simple(cx)[0]):
+                        tau, ang, score, improved = ct, ca, float(cs[0]), True
+            if not improved:
+                st, ast = 0.5 * st, 0.5 * ast
+        out.append((score, tau, ang))
+    return out
+
+
+@pytest.mark.parametrize("group,kind", [("2222", "similarity"), ("xx", "stretch")])
+def test_batched_corner_descent_is_the_one_move_at_a_time_descent(group, kind):
+    # every offset the four moves can reach is solved in one batch and the moves are
+    # replayed: the same starts as trying them in turn
+    from escherkit.fit.escherize import (
+        Start,
+        _params_from_corners,
+        _refine_corners,
+        _rotations,
+        _solve_starts,
+        _target_at,
+        _target_sampling,
+    )
+
+    target = simplify_outline(load_outline("lizard"), 60)
+    mesh = ek.make_mesh(group, 7)
+    space = boundary_space(mesh, group)
+    Wd, tw = _target_sampling(target)
+    base = space.rest_param[space.corner_pos]
+    tau = base[None] + np.array([[0.05], [0.3], [0.55], [0.8]])
+    ang = np.array([0.0, 0.4, 1.1, 2.5]) if kind == "stretch" else np.zeros(4)
+    w = _target_at(Wd, _params_from_corners(space, tau))
+    scores, x, L = _solve_starts(space, kind, w, _rotations(ang) if kind == "stretch"
+                                 else None, tw)
+    starts = [Start(float(scores[i]), x[i], L[i], tau[i], float(ang[i])) for i in range(4)]
+    flags = [True, False, True, False]
+    angle_step = np.pi / 24 if kind == "stretch" else 0.0
+    got = _refine_corners(space, kind, Wd, starts, rounds=3, step=1 / 64,
+                          angle_step=angle_step, tw=tw, simple=flags)
+    want = _descent_one_move_at_a_time(space, kind, Wd, starts, 3, 1 / 64, angle_step, tw,
+                                       flags)
+    for g, (score, t, a) in zip(got, want):
+        assert g.score == pytest.approx(score, rel=1e-9)
+        np.testing.assert_allclose(g.tau, t, atol=1e-12)
+        assert g.rotation == pytest.approx(a, abs=1e-12)
+    assert any(g.score < s.score for g, s in zip(got, starts))  # the descent moved
+
+
+def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
+    # a lattice step that stretches a valid tile past MAX_EXTENT_RATIO is halved until
+    # the deformed tile is representable again (as safe_step does for the optimiser)
+    from escherkit.fit.escherize import _global_stage, _Run, _Tile
+    from escherkit.tile.bounds import MAX_EXTENT_RATIO, extent_ratio
+
+    target = simplify_outline(load_outline("fish"), 60)
+    cfg = FitConfig(**TINY)
+    stage = _global_stage(target, "xx", cfg)     # a stretch lattice: A = diag(e^s, e^-s)
+    tile = _Tile(stage, cfg)
+    run = _Run(start=stage.starts[0], tile=tile, theta=np.zeros(stage.mesh.n_edges),
+               phi=None, lat=np.zeros(1))
+    V0 = run.solve()[0].reshape(-1, 2)
+    assert tile.representable(V0.ravel(), run.lat)
+    run.before = [(run.lat, run.lat.copy())]
+    run.lat[0] = 9.0                            # e^9 = 8103: far past the bound
+    assert not tile.representable(V0.ravel(), run.lat)
+    x = run.solve()[0]
+    A = tile.lattice(run.lat)
+    assert 0 < run.lat[0] < 9.0 and tile.representable(x, run.lat)
+    assert extent_ratio(stage.mesh.group, x.reshape(-1, 2) @ A.T) <= MAX_EXTENT_RATIO
+    assert run.lat[0] == pytest.approx(9.0 * 2.0 ** -round(np.log2(9.0 / run.lat[0])))
+    # a step that stays representable is kept whole
+    run.before = [(run.lat, run.lat.copy())]
+    run.lat[0] += 0.01
+    kept = run.lat[0]
+    run.solve()
+    assert run.lat[0] == kept
