@@ -1030,7 +1030,7 @@ def _result(stage: _Stage, runs: list[_Run], cfg: FitConfig,
         if best is None or dist < best[0]:
             best = (dist, run, V, A, start_dist)
     dist, run, V, A, start_dist = best
-    report = check_tile(mesh, g, V)
+    report = check_tile(mesh, g.deformed(A), V @ A.T)   # the tile as saved: under its lattice
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
     lat = run.lat if run.tile.n_lat else np.zeros(n_lattice_params(g))
     potential = None if run.phi is None else run.phi.copy()
