@@ -32,10 +32,14 @@ Tutte system and fill-reducing ordering, the null space ``N``) is made once per 
 (:func:`_setup`); the target is resampled once for all groups; the placements of a
 round are solved together (:func:`_solve_starts`: the normal equations of the projected
 design, at most six unknowns, batched, and one batched resampling and FFT for their
-scores); the refinement runs in numpy (Adam on theta, the face potential and the
-lattice; one sparse factorisation and one adjoint solve per step, no autograd); and of
-the groups explored only the ``FitConfig.finish`` runs closest after the exploration are
-refined to the end.  For the translation groups the fit moves the balanced Laplacian's
+scores), and the corner descent solves every offset a coordinate's moves can reach in
+one batch, then replays the moves in turn (:func:`_refine_corners`); the refinement
+runs in numpy (Adam on theta, the face potential and the lattice; one sparse
+factorisation and one adjoint solve per step, no autograd); and of the groups explored
+only the ``FitConfig.finish`` runs closest after the exploration are refined to the
+end.  Every step of the refinement keeps the tile representable in float64 under its
+lattice map (:meth:`_Run.solve`, as :func:`~escherkit.tile.embedding.safe_step` does
+for the optimiser).  For the translation groups the fit moves the balanced Laplacian's
 face potential as well as theta (the symmetric weights alone do not reach every tile).
 """
 
