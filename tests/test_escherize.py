@@ -396,7 +396,7 @@ def test_batched_corner_descent_is_the_one_move_at_a_time_descent(group, kind):
 
 def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
     # a lattice step that stretches a valid tile past MAX_EXTENT_RATIO is halved until
-    # the deformed tile is representable again (as safe_step does for the optimiser)
+    # the deformed tile is within the bound again (as safe_step does for the optimiser)
     from escherkit.fit.escherize import _global_stage, _Run, _Tile
     from escherkit.tile.bounds import MAX_EXTENT_RATIO, extent_ratio
 
@@ -407,13 +407,13 @@ def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
     run = _Run(start=stage.starts[0], tile=tile, theta=np.zeros(stage.mesh.n_edges),
                phi=None, lat=np.zeros(1))
     V0 = run.solve()[0].reshape(-1, 2)
-    assert tile.representable(V0.ravel(), run.lat)
+    assert tile.within_extent(V0.ravel(), run.lat)
     run.before = [(run.lat, run.lat.copy())]
     run.lat[0] = 9.0                            # e^9 = 8103: far past the bound
-    assert not tile.representable(V0.ravel(), run.lat)
+    assert not tile.within_extent(V0.ravel(), run.lat)
     x = run.solve()[0]
     A = tile.lattice(run.lat)
-    assert 0 < run.lat[0] < 9.0 and tile.representable(x, run.lat)
+    assert 0 < run.lat[0] < 9.0 and tile.within_extent(x, run.lat)
     assert extent_ratio(stage.mesh.group, x.reshape(-1, 2) @ A.T) <= MAX_EXTENT_RATIO
     assert run.lat[0] == pytest.approx(9.0 * 2.0 ** -round(np.log2(9.0 / run.lat[0])))
     # a step that stays representable is kept whole

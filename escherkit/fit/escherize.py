@@ -37,8 +37,8 @@ one batch, then replays the moves in turn (:func:`_refine_corners`); the refinem
 runs in numpy (Adam on theta, the face potential and the lattice; one sparse
 factorisation and one adjoint solve per step, no autograd); and of the groups explored
 only the ``FitConfig.finish`` runs closest after the exploration are refined to the
-end.  Every step of the refinement keeps the tile representable in float64 under its
-lattice map (:meth:`_Run.solve`, as :func:`~escherkit.tile.embedding.safe_step` does
+end.  Every step of the refinement keeps the tile inside float64's extent bound under
+its lattice map (:meth:`_Run.solve`, as :func:`~escherkit.tile.embedding.safe_step` does
 for the optimiser).  For the translation groups the fit moves the balanced Laplacian's
 face potential as well as theta (the symmetric weights alone do not reach every tile).
 """
@@ -61,7 +61,7 @@ from threadpoolctl import threadpool_limits
 
 from ..groups import GroupSpec, get_group, group_names
 from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
-from ..tile.bounds import MIN_AREA_RATIO, representable_margin
+from ..tile.bounds import MAX_EXTENT_RATIO, extent_ratio
 from ..tile.checks import check_tile
 from ..tile.embedding import (
     circulation_matrix,
@@ -870,12 +870,15 @@ class _Tile:
         x = factors.solve()
         return x, factors, cache
 
-    def representable(self, x: np.ndarray, lat) -> bool:
+    def within_extent(self, x: np.ndarray, lat) -> bool:
         """Whether the tile x (2n,), deformed by the lattice map of ``lat`` (None: the
-        canonical tile), is held by float64: no triangle below ``MIN_AREA_RATIO`` of the
-        mean and not stretched past ``MAX_EXTENT_RATIO`` (what :func:`check_tile` asks)."""
+        canonical tile), is no more than ``MAX_EXTENT_RATIO`` times its size (a legal
+        lattice map can stretch a valid tile past what float64 holds; check_tile asks
+        it).  Its thinnest triangles are left to :func:`check_tile` at the end: the fit
+        passes near the area bound often and leaves it again, and the saved tile's
+        interior is made anew."""
         V = x.reshape(-1, 2) @ self.lattice(lat).T
-        return representable_margin(self.mesh, V) >= MIN_AREA_RATIO
+        return extent_ratio(self.mesh.group, V) <= MAX_EXTENT_RATIO
 
     def value_grad(self, solved, lat, loss):
         """``loss(P) -> (value, dvalue/dP)`` on the loop (b,2) of the deformed tile, given
@@ -925,15 +928,15 @@ class _Run:
         opt.step(grads)
 
     def solve(self, lattice: bool = True):
-        """``tile.solve`` at the run's parameters, kept representable in float64 under the
-        lattice map (``lattice``): a last step that left the tile not representable is
-        halved, up to ten times, then undone (as :func:`~escherkit.tile.embedding.safe_step`
-        does for the optimiser; a legal lattice map can stretch a valid tile past the
-        extent bound).  Costs nothing extra while the steps are fine."""
+        """``tile.solve`` at the run's parameters, kept inside the extent bound under the
+        lattice map (``lattice``, :meth:`_Tile.within_extent`): a last step that left the
+        tile beyond it is halved, up to ten times, then undone (as
+        :func:`~escherkit.tile.embedding.safe_step` does for the optimiser).  Costs nothing
+        extra while the steps are fine."""
         lat = self.lat if lattice and self.tile.n_lat else None
         solved = self.tile.solve(self.theta, self.phi)
         for k in range(11):
-            if not self.before or self.tile.representable(solved[0], lat):
+            if not self.before or self.tile.within_extent(solved[0], lat):
                 break
             for p, b in self.before:
                 p[...] = b if k == 10 else 0.5 * (p + b)
@@ -992,7 +995,7 @@ def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
     """``steps`` more steps of each run on the procrustes distance to the target
     (Adam; the rates decay linearly to ``lr_end`` of their start over ``cfg.steps``;
     the sub-sample phase of the tile outline found again every 5 steps; every tile kept
-    representable under its lattice map, :meth:`_Run.solve`)."""
+    inside the extent bound under its lattice map, :meth:`_Run.solve`)."""
     W = stage.samples
     n = cfg.n_samples
     for run in runs:
