@@ -236,12 +236,15 @@ def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
 
 # ----------------------------------------------------------------------- the saved tile
 def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None = None,
-                 clean: bool = True, texture_size: int = 128, grey: float = 0.9) -> SavedTile:
+                 clean: bool = True, texture_size: int = 128, grey: float = 0.9,
+                 remesh: bool = True) -> SavedTile:
     """The tile :func:`save_fit` writes (steps 1-4 of the module docs), without writing.
 
     ``picture``: the target picture (its outline ``outline`` in the picture's pixel frame,
     by default :func:`~escherkit.fit.outline.picture_outline`); None: a flat ``grey``
-    texture of ``texture_size`` pixels a side on the mesh's rest uv.
+    texture of ``texture_size`` pixels a side on the mesh's rest uv.  ``remesh=False``
+    keeps the fit's regular mesh (its interior re-placed: the method before the
+    re-triangulation, a baseline); ``clean=False`` keeps the fit's tile as it is.
     """
     seconds, notes = {}, []
     g = get_group(fit.group)
@@ -250,7 +253,7 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     tile = fit.V @ A.T
     mesh, theta, potential, V, report = fit.mesh, fit.theta, None, None, None
     if clean:
-        for how in ("remesh", "clean"):
+        for how in ("remesh", "clean") if remesh else ("clean",):
             t0 = time.perf_counter()
             try:
                 mesh, W = remesh_tile(fit.mesh, tile, deformed, faces=max(
