@@ -576,11 +576,7 @@ def global_starts(space: BoundarySpace, kind: str, target: np.ndarray, offsets: 
             if len(distinct(simple_pool, 2 * n_simple)) == 2 * n_simple:
                 break
         first = distinct(simple_pool, 2 * n_simple)
-        # the rest apart from each other, not from the simple ones: a placement beside a
-        # simple one is another boundary (it self-intersects) and is refined elsewhere
-        taken = {id(s) for s in first}
-        rest = distinct([s for s in cands if id(s) not in taken],
-                        2 * (keep - min(n_simple, len(first))))
+        rest = distinct(cands, 2 * (keep - min(n_simple, len(first))), first)
         chosen, flags = first + rest, [True] * len(first) + [False] * len(rest)
     out = _refine_corners(space, kind, Wd, chosen, rounds=refine, step=0.5 / offsets,
                           angle_step=angle_step, tw=tw, simple=flags, sub=sub)
