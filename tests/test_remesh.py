@@ -3,6 +3,7 @@ conditions, no fold, no sliver where the outline allows none, a mesh the embeddi
 the inverse accept, carried by run folders."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,20 @@ def test_a_saved_mesh_round_trips_and_a_broken_one_is_named():
     moved[new.corners[0]] += 0.1
     with pytest.raises(ValueError, match="corner of the basic tile"):
         mesh_from_arrays(g, moved, new.faces)
+
+
+def test_a_fitted_tile_with_threads_remeshes_without_folding_at_rest():
+    """A tile escherize fitted to the shipped tropical fish (2222/hexagon): two spikes of
+    near-zero width on paired sides.  Splitting a boundary edge splits its twin, and the
+    two spikes' triangles used to drive each other's splits down to round-off, until the
+    rest positions folded; now the splits stop at a share of the target size, the mesh is
+    valid at rest and on the tile, and the slivers are those of the threads alone."""
+    data = np.load(Path(__file__).parent / "data" / "fitted_tile_with_threads.npz")
+    g = ek.get_group("2222/hexagon")
+    mesh = ek.make_mesh(g, int(data["res"]))
+    before = sliver_share(data["tile"], mesh.faces)
+    new, W = remesh_tile(mesh, data["tile"], g.deformed(data["A"]), faces=1000)
+    assert np.all(signed_areas(new.vertices, new.faces) > 0)
+    assert np.all(signed_areas(W, new.faces) > 0)
+    assert max(len(s) for s in new.sides) <= 8 * max(len(s) for s in mesh.sides) + 1
+    assert sliver_share(W, new.faces) < before / 2

@@ -44,6 +44,10 @@ __all__ = ["remesh_tile"]
 #: (it spans a sharp corner or a narrow neck) is refined only while its circumradius is
 #: above this share of the target edge length: below, refining it never ends.
 ACROSS = 0.5
+#: A boundary edge shorter than this share of the target edge length is never split: a
+#: split is made on the twin side too, and the two sides' triangles could otherwise drive
+#: each other's splits down to round-off (and the rest positions with them).
+BOUNDARY = 0.125
 
 
 class _Triangulation:
@@ -335,9 +339,9 @@ class _Refinement:
     def split_boundary(self, i, j, local) -> bool:
         """Split the boundary edge i->j and its twin; False when it is no longer than
         twice ``local`` (the bad triangle's shortest edge: splitting it would not make the
-        triangles there better, only smaller)."""
+        triangles there better, only smaller) or than :data:`BOUNDARY` of the target."""
         T, rest = self.T, self.rest
-        if math.dist(T.P[i], T.P[j]) < max(2 * self.shortest, 2 * local):
+        if math.dist(T.P[i], T.P[j]) < max(2 * self.shortest, 2 * local, BOUNDARY * self.h):
             return False
         pair = self.sides.partner(i, j)
         for a, b in [(i, j)] + ([pair] if pair is not None and pair != (i, j) else []):
