@@ -44,10 +44,11 @@ __all__ = ["remesh_tile"]
 #: (it spans a sharp corner or a narrow neck) is refined only while its circumradius is
 #: above this share of the target edge length: below, refining it never ends.
 ACROSS = 0.5
-#: A boundary edge shorter than this share of the target edge length is never split: a
-#: split is made on the twin side too, and the two sides' triangles could otherwise drive
-#: each other's splits down to round-off (and the rest positions with them).
-BOUNDARY = 0.125
+#: A boundary edge shorter than this share of the target edge length is never split,
+#: tried in turn: a split is made on the twin side too, and where two thin spikes are
+#: paired their triangles can drive each other's splits so far down that the rest
+#: positions fold in float64; the next, coarser floor is then tried.
+BOUNDARY_FLOORS = (0.002, 0.125)
 
 
 class _Triangulation:
@@ -305,7 +306,8 @@ class _Refinement:
     (None for interior vertices, placed at the end)."""
 
     def __init__(self, mesh: TileMesh, V: np.ndarray, group: GroupSpec, min_angle: float,
-                 faces: int):
+                 faces: int, floor: float):
+        self.floor = floor
         loop = [int(v) for v in mesh.boundary_loop]
         lines = shape_lines(mesh, get_group(mesh.group))
         self.T = T = _Triangulation(V[loop], [lines[v] for v in loop],
@@ -339,9 +341,9 @@ class _Refinement:
     def split_boundary(self, i, j, local) -> bool:
         """Split the boundary edge i->j and its twin; False when it is no longer than
         twice ``local`` (the bad triangle's shortest edge: splitting it would not make the
-        triangles there better, only smaller) or than :data:`BOUNDARY` of the target."""
+        triangles there better, only smaller) or than ``floor`` of the target size."""
         T, rest = self.T, self.rest
-        if math.dist(T.P[i], T.P[j]) < max(2 * self.shortest, 2 * local, BOUNDARY * self.h):
+        if math.dist(T.P[i], T.P[j]) < max(2 * local, self.floor * self.h):
             return False
         pair = self.sides.partner(i, j)
         for a, b in [(i, j)] + ([pair] if pair is not None and pair != (i, j) else []):
@@ -460,10 +462,15 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded")
     if not 0 < min_angle <= 30:
         raise ValueError(f"min_angle: expected degrees in (0, 30], got {min_angle!r}")
-    work = _Refinement(mesh, V, group, min_angle,
-                       len(mesh.faces) if faces is None else int(faces))
-    work.run(max_vertices)
-    return work.result(mesh)
+    for k, floor in enumerate(BOUNDARY_FLOORS):
+        work = _Refinement(mesh, V, group, min_angle,
+                           len(mesh.faces) if faces is None else int(faces), floor)
+        work.run(max_vertices)
+        try:
+            return work.result(mesh)
+        except ValueError:  # folds at rest in float64: the boundary split less finely
+            if k == len(BOUNDARY_FLOORS) - 1:
+                raise
 
 
 def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list) -> np.ndarray:
