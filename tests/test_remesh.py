@@ -171,3 +171,7 @@ def test_a_fitted_tile_with_threads_remeshes_without_folding_at_rest():
     assert np.all(signed_areas(W, new.faces) > 0)
     assert max(len(s) for s in new.sides) <= 8 * max(len(s) for s in mesh.sides) + 1
     assert sliver_share(W, new.faces) < before / 2
+    # its rest positions put interior vertices within round-off of a side: the sides are
+    # read back from the faces, not from the rest positions
+    again = mesh_from_saved(mesh_arrays(new), g, new.resolution, "params.pt")
+    assert [list(s) for s in again.sides] == [list(s) for s in new.sides]

@@ -277,24 +277,41 @@ def mesh_from_arrays(group: GroupSpec | str, vertices, faces, resolution: int | 
     if F.min() < 0 or F.max() >= len(V) or len(np.unique(F)) != len(V):
         raise ValueError(f"faces: expected every index of [0, {len(V)}) used, got indices "
                          f"in [{F.min()}, {F.max()}], {len(np.unique(F))} distinct")
-    corners = np.array([int(np.argmin(np.linalg.norm(V - c, axis=1))) for c in base.corners])
-    if not np.allclose(V[corners], base.corners, atol=1e-9):
-        raise ValueError(f"vertices: expected a vertex at every corner of the basic tile of "
-                         f"{base.name}, got none within 1e-9 of some")
-    if sides is None:
-        sides = tuple(_side_vertices(V, *base.side_endpoints(s)) for s in range(base.n_sides))
-    sides = tuple(np.asarray(s, dtype=np.int64) for s in sides)
     cycle = _boundary_cycle(F)
-    loop = np.concatenate([s[:-1] for s in sides])
     if cycle is None:
         raise ValueError("faces: expected a triangulated disk, got a boundary that is not "
                          "one simple loop")
+    # the corners among the boundary vertices; the sides are the boundary between them
+    # (found from the faces, not from the rest positions: an interior vertex may lie
+    # within round-off of a side at rest)
+    corners = np.array([int(cycle[np.argmin(np.linalg.norm(V[cycle] - c, axis=1))])
+                        for c in base.corners])
+    if not np.allclose(V[corners], base.corners, atol=1e-9):
+        raise ValueError(f"vertices: expected a boundary vertex at every corner of the "
+                         f"basic tile of {base.name}, got none within 1e-9 of some")
+    if sides is None:
+        pos = {int(v): k for k, v in enumerate(cycle)}
+        n = len(cycle)
+        sides = []
+        for k in range(base.n_sides):
+            a, b = pos[int(corners[k])], pos[int(corners[(k + 1) % len(corners)])]
+            sides.append(cycle[np.arange(a, a + (b - a) % n + 1) % n])
+    sides = tuple(np.asarray(s, dtype=np.int64) for s in sides)
+    loop = np.concatenate([s[:-1] for s in sides])
     if len(cycle) != len(loop) or len(np.unique(loop)) != len(loop) or \
             not np.array_equal(np.roll(cycle, -int(np.nonzero(cycle == loop[0])[0][0]))
                                if loop[0] in cycle else cycle, loop):
         raise ValueError(f"faces: expected the boundary to run along the {base.n_sides} "
                          f"sides of the basic tile ({len(loop)} vertices on them), got a "
                          f"boundary of {len(cycle)} vertices that does not")
+    for k, side in enumerate(sides):
+        p0, p1 = base.side_endpoints(k)
+        d = p1 - p0
+        off = np.abs((V[side, 0] - p0[0]) * d[1] - (V[side, 1] - p0[1]) * d[0]) \
+            / np.linalg.norm(d)
+        if off.max() > 1e-7 * (1.0 + np.linalg.norm(d)):
+            raise ValueError(f"vertices: expected side {k}'s boundary vertices on side {k} "
+                             f"of the basic tile at rest, got one {off.max():.3g} off it")
     for p in base.pairings:
         if len(sides[p.a]) != len(sides[p.b]):
             raise ValueError(f"vertices: expected paired sides {p.a}, {p.b} with equal "
