@@ -40,7 +40,7 @@ def main(out="reports/figures/readme_picture.png", picture=PICTURES_DIR / "tropi
         t_all = time.perf_counter() - t0
         run = ek.load_run(res.run_dir)
         q = json.loads((res.run_dir / "result.json").read_text())["quality"]
-        fig, ax = plt.subplots(1, 4, figsize=(16, 4.4))
+        fig, ax = plt.subplots(1, 4, figsize=(16, 4.8))
         rgb = np.moveaxis(pic.image(), 0, -1)
         a = pic.coverage[..., None]
         ax[0].imshow(rgb * a + (1 - a), interpolation="nearest")  # on white
@@ -55,11 +55,12 @@ def main(out="reports/figures/readme_picture.png", picture=PICTURES_DIR / "tropi
                         f"{q['colour_error']:.3f} · slivers {100 * q['slivers']:.1f}%",
                         fontsize=9)
         ax[3].imshow(Image.open(res.run_dir / "tiling.png"))
-        ax[3].set_title(f"tiling · fit {t_fit:.0f} s, clean + map + save {t_all - t_fit:.1f} s\n"
+        ax[3].set_title(f"tiling · fit {t_fit:.0f} s, remesh + map + save {t_all - t_fit:.1f} s\n"
                         f"(a shared 2-core CPU, load {os.getloadavg()[0]:.0f})", fontsize=9)
         for a in ax:
             a.axis("off")
         fig.tight_layout()
+        fig.subplots_adjust(top=0.86)  # room for the two-line titles
         fig.savefig(out, dpi=80)
     print(f"{best.group} {best.distance:.4f} {q} fit {t_fit:.1f} s, all {t_all:.1f} s; "
           f"wrote {out}")
