@@ -247,6 +247,16 @@ def test_cached_null_space_equals_a_fresh_one():
         np.testing.assert_array_equal(cached.loop, fresh.loop)
 
 
+def lizard_space(group):
+    """The lizard outline (60 points), the boundary space of ``group``'s 7-mesh and the
+    target's dense sampling ``(Wd, tw)``."""
+    from escherkit.fit.escherize import _target_sampling
+
+    target = simplify_outline(load_outline("lizard"), 60)
+    space = boundary_space(ek.make_mesh(group, 7), group)
+    return (target, space, *_target_sampling(target))
+
+
 @pytest.mark.parametrize("group", ["2222", "xx", "632", "o/hexagon"])
 def test_batched_start_solves_equal_the_one_by_one_ones(group):
     from escherkit.fit.escherize import (
@@ -255,14 +265,10 @@ def test_batched_start_solves_equal_the_one_by_one_ones(group):
         _solve_start,
         _solve_starts,
         _target_at,
-        _target_sampling,
     )
 
-    target = simplify_outline(load_outline("lizard"), 60)
-    mesh = ek.make_mesh(group, 7)
-    space = boundary_space(mesh, group)
+    target, space, Wd, tw = lizard_space(group)
     kind = ek.lattice_kind(group)
-    Wd, tw = _target_sampling(target)
     rng = np.random.default_rng(0)
     base = space.rest_param[space.corner_pos]
     tau = base[None] + rng.uniform(0, 1, (12, 1)) + rng.uniform(-0.02, 0.02, (12, len(base)))
@@ -367,13 +373,9 @@ def test_batched_corner_descent_is_the_one_move_at_a_time_descent(group, kind):
         _rotations,
         _solve_starts,
         _target_at,
-        _target_sampling,
     )
 
-    target = simplify_outline(load_outline("lizard"), 60)
-    mesh = ek.make_mesh(group, 7)
-    space = boundary_space(mesh, group)
-    Wd, tw = _target_sampling(target)
+    target, space, Wd, tw = lizard_space(group)
     base = space.rest_param[space.corner_pos]
     tau = base[None] + np.array([[0.05], [0.3], [0.55], [0.8]])
     ang = np.array([0.0, 0.4, 1.1, 2.5]) if kind == "stretch" else np.zeros(4)
