@@ -1,4 +1,5 @@
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -25,3 +26,14 @@ def random_theta(n_edges, sigma, seed):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def default_sigint():
+    """Ctrl-C as an interactive Python has it (KeyboardInterrupt), whatever the suite was
+    started from: a shell starts a background job with SIGINT ignored, and Python keeps
+    that (``signal.SIG_IGN``), so a test of Ctrl-C would see nothing."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+

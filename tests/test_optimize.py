@@ -104,7 +104,7 @@ def test_interrupt_inside_a_step_resumes_exactly(tmp_path):
     np.testing.assert_array_equal(resumed.theta, straight.theta)
 
 
-def test_ctrl_c_during_the_update_is_held_until_it_ends():
+def test_ctrl_c_during_the_update_is_held_until_it_ends(default_sigint):
     """A SIGINT that arrives while Adam updates the parameters is delivered after the
     update: the step is complete (counted, in the history) when KeyboardInterrupt comes."""
     import signal

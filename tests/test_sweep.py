@@ -270,7 +270,8 @@ def test_without_ray_runs_in_process_with_a_note(tmp_path, monkeypatch, one_thre
         ek.sweep([{**TINY, "seed": 4}], tmp_path, address="auto", progress=False)
 
 
-def test_ctrl_c_of_the_driver_keeps_state_and_resumes(tmp_path, monkeypatch, one_thread):
+def test_ctrl_c_of_the_driver_keeps_state_and_resumes(tmp_path, monkeypatch, one_thread,
+                                                     default_sigint):
     cfgs = [ek.OptimizeConfig(**{**TINY, "steps": 8, "checkpoint_every": 2, "seed": s})
             for s in (5, 6)]
     render = ek.TileOptimizer.render
