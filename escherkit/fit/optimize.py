@@ -794,12 +794,12 @@ def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool =
         # a minute); a run refused or stopped before it wrote anything leaves no folder
         with claim_run_dir(run_dir):
             _check_run_dir(run_dir, resume, overwrite)
-            if resume and mesh is None:
-                ckpt = run_dir / CHECKPOINT
-                mesh = mesh_from_saved(load_checkpoint(ckpt), config.group,
-                                       config.mesh_resolution, f"checkpoint {ckpt}")
+            state = _resume_state(run_dir, config) if resume else None
+            if state is not None and mesh is None:  # a re-triangulated tile's own mesh
+                mesh = mesh_from_saved(state, config.group, config.mesh_resolution,
+                                       f"checkpoint {run_dir / CHECKPOINT}")
             opt = TileOptimizer(config, guidance, mesh)
-            _prepare_run_dir(opt, run_dir, resume, overwrite)
+            _prepare_run_dir(opt, run_dir, state)
             _run_steps(opt, run_dir, callback, progress, preview_every)
             atomic_torch_save(opt.state_dict(), run_dir / CHECKPOINT)
             return save_result(opt, run_dir)
@@ -849,35 +849,40 @@ def _check_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
                         "choose another --out")
 
 
-def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, resume: bool, overwrite: bool):
-    """Resume from, or start afresh in, ``run_dir`` (held under its lock, checked by
-    :func:`_check_run_dir`)."""
-    config = opt.config
+def _resume_state(run_dir: Path, config: OptimizeConfig) -> dict:
+    """The checkpoint of ``run_dir`` (held under its lock, checked by
+    :func:`_check_run_dir`), refused unless it was saved with ``config`` (but for
+    ``steps``, ``checkpoint_every`` and ``device``)."""
     ckpt = run_dir / CHECKPOINT
-    _check_run_dir(run_dir, resume, overwrite)
-    if resume:
-        state = load_checkpoint(ckpt)
-        try:
-            saved = OptimizeConfig.from_dict(state["config"], check_files=False)
-        except (TypeError, ValueError) as exc:
-            raise RunFolderError(f"checkpoint {ckpt}: its config is not valid ({exc})") \
-                from None
-        diff = config.differences(saved)
-        if diff:
-            listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
-                                diff.items())
-            raise RunFolderError(
-                f"refusing to resume {run_dir} with a different config ({listing}); use a "
-                "new out_dir or the saved config",
-                cli_message=f"refusing to resume {run_dir} with different settings "
-                            f"({listing}); choose another --out or give the saved settings")
+    state = load_checkpoint(ckpt)
+    try:
+        saved = OptimizeConfig.from_dict(state["config"], check_files=False)
+    except (TypeError, ValueError) as exc:
+        raise RunFolderError(f"checkpoint {ckpt}: its config is not valid ({exc})") \
+            from None
+    diff = config.differences(saved)
+    if diff:
+        listing = ", ".join(f"{k}: saved {b!r}, given {a!r}" for k, (a, b) in
+                            diff.items())
+        raise RunFolderError(
+            f"refusing to resume {run_dir} with a different config ({listing}); use a "
+            "new out_dir or the saved config",
+            cli_message=f"refusing to resume {run_dir} with different settings "
+                        f"({listing}); choose another --out or give the saved settings")
+    return state
+
+
+def _prepare_run_dir(opt: TileOptimizer, run_dir: Path, state: dict | None):
+    """Resume from the checkpoint ``state`` (:func:`_resume_state`), or start afresh
+    (None), in ``run_dir``."""
+    if state is not None:
         try:
             opt.load_state_dict(state)
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as exc:
-            raise RunFolderError(f"checkpoint {ckpt} does not fit this run "
+            raise RunFolderError(f"checkpoint {run_dir / CHECKPOINT} does not fit this run "
                                  f"({type(exc).__name__}: {str(exc)[:200]})") from None
     mark_incomplete(run_dir, f"run in progress (started at step {opt.step_count})")
-    atomic_write_text(run_dir / "config.json", config_json(config.to_dict()))
+    atomic_write_text(run_dir / "config.json", config_json(opt.config.to_dict()))
 
 
 def _run_steps(opt: TileOptimizer, run_dir, callback, progress, preview_every) -> None:
