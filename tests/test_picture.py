@@ -142,6 +142,27 @@ def test_the_saved_mesh_is_cleaner_than_the_fit_and_stays_valid(target, group):
     assert procrustes_distance(kept, fit.tile[loop]) < 1e-12
 
 
+def test_without_a_clean_tile_the_fit_s_own_is_saved_exactly(monkeypatch):
+    """Where neither the re-triangulation nor the clean interior gives parameters (never
+    expected; forced here), the saved tile is the fit's own, its potential included."""
+    import escherkit.fit.saving as saving
+
+    fit = fit_group(load_outline("lizard"), "o", FitConfig(mesh_resolution=7, **TINY))
+    assert fit.potential is not None and np.abs(fit.potential).max() > 0
+
+    def refuse(*args, **kwargs):
+        raise ValueError("forced")
+
+    monkeypatch.setattr(saving, "remesh_tile", refuse)
+    monkeypatch.setattr(saving, "clean_interior", refuse)
+    saved = prepare_tile(fit)
+    assert saved.notes == ["remesh: not representable (forced)",
+                           "clean: not representable (forced)"]
+    assert saved.mesh is fit.mesh and saved.report.ok
+    np.testing.assert_allclose(saved.V, fit.tile, atol=1e-12)
+    np.testing.assert_array_equal(saved.potential, fit.potential)
+
+
 def test_clean_interior_keeps_the_boundary_and_folds_nothing():
     fit = fit_group(load_outline("bird"), "632", FitConfig(mesh_resolution=9, **TINY))
     V = clean_interior(fit.mesh, fit.tile)

@@ -251,33 +251,24 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     A = fit.A
     deformed = g.deformed(A) if fit.config.lattice and len(fit.lattice_params) else g
     tile = fit.V @ A.T
-    mesh, theta, potential, V, report = fit.mesh, fit.theta, None, None, None
-    if clean:
-        for how in ("remesh", "clean") if remesh else ("clean",):
-            t0 = time.perf_counter()
-            try:
-                mesh, W = remesh_tile(fit.mesh, tile, deformed, faces=max(
-                    len(fit.mesh.faces), SAVED_FACES)) if how == "remesh" else \
-                    (fit.mesh, clean_interior(fit.mesh, tile))
-                seconds[how] = time.perf_counter() - t0
-                t1 = time.perf_counter()
-                emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
-                emb.requires_grad_(False)
-                theta, potential = tile_parameters(emb, W @ np.linalg.inv(A).T)
-                seconds["inverse"] = time.perf_counter() - t1
-                V = _embed(emb, theta, potential) @ A.T
-                report = check_tile(mesh, deformed, V)
-                if report.ok:
-                    break
-                notes.append(f"{how}: refused by check_tile ({report})")
-            except ValueError as err:  # beyond the weight range, never expected otherwise
-                notes.append(f"{how}: not representable ({err})")
-            mesh, theta, potential, V = fit.mesh, fit.theta, None, None
-    if V is None:  # no clean tile: the fit's own, valid by its own check
-        emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
+    found = None
+    ways = ("remesh", "clean") if remesh else ("clean",)
+    for how in ways if clean else ():
+        try:
+            found = _clean_tile(fit, how, tile, g, deformed, seconds)
+        except ValueError as err:  # beyond the weight range, never expected otherwise
+            notes.append(f"{how}: not representable ({err})")
+            continue
+        if found[-1].ok:
+            break
+        notes.append(f"{how}: refused by check_tile ({found[-1]})")
+        found = None
+    if found is None:  # no clean tile: the fit's own, valid by its own check
+        emb = OrbifoldTutte(fit.mesh, g, weight_range=fit.config.weight_range)
         emb.requires_grad_(False)
-        V = _embed(emb, theta, None) @ A.T
-        report = check_tile(mesh, deformed, V)
+        V = _embed(emb, fit.theta, fit.potential) @ A.T
+        found = (fit.mesh, fit.theta, fit.potential, V, check_tile(fit.mesh, deformed, V))
+    mesh, theta, potential, V, report = found
     t2 = time.perf_counter()
     phi = float(fit.phi)
     quality = {}
@@ -298,6 +289,28 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     return SavedTile(mesh, V, deformed, np.asarray(theta), potential,
                      np.asarray(fit.lattice_params), phi, texture, picture is not None,
                      report, quality, seconds, notes)
+
+
+def _clean_tile(fit, how: str, tile: np.ndarray, g: GroupSpec, deformed: GroupSpec,
+                seconds: dict):
+    """``(mesh, theta, potential, V, report)`` of the fit's ``tile`` made clean: ``how``
+    "remesh" (:func:`~escherkit.tile.remesh.remesh_tile`) or "clean" (the regular mesh,
+    its interior re-placed), turned back into parameters and checked.  ValueError where
+    the inverse finds no parameters in the weight range."""
+    t0 = time.perf_counter()
+    if how == "remesh":
+        mesh, W = remesh_tile(fit.mesh, tile, deformed,
+                              faces=max(len(fit.mesh.faces), SAVED_FACES))
+    else:
+        mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
+    seconds[how] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
+    emb.requires_grad_(False)
+    theta, potential = tile_parameters(emb, W @ np.linalg.inv(fit.A).T)
+    seconds["inverse"] = time.perf_counter() - t1
+    V = _embed(emb, theta, potential) @ fit.A.T
+    return mesh, theta, potential, V, check_tile(mesh, deformed, V)
 
 
 def _embed(emb, theta, potential) -> np.ndarray:
