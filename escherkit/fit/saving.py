@@ -209,7 +209,9 @@ def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
     square of side ``T`` around what the map covers, cut from the picture (padded where
     it runs past the picture's edge), the pixels outside the figure taking their
     nearest figure colour; ``uv`` is in [0, 1].  ``align["crop"]`` is ``(column, row,
-    T)``: the texture's top-left pixel is the picture's pixel (row, column).
+    T)``: the texture's top-left pixel is the picture's pixel (row, column).  ``pull``:
+    one fixed pull of the boundary onto the picture's outline (default: the strongest
+    that meets :data:`STRETCH_GOAL`).
     """
     loop = mesh.boundary_loop
     align = procrustes_align(tile[loop], outline, n)

@@ -258,8 +258,9 @@ def mesh_from_arrays(group: GroupSpec | str, vertices, faces, resolution: int | 
     """A :class:`TileMesh` of ``group``'s basic tile with any connectivity: ``vertices``
     (n, 2) rest positions in the canonical frame (the boundary on the basic tile's sides),
     ``faces`` (m, 3) counter-clockwise at rest, forming a disk.  ``sides`` (the vertices
-    along each side of the group's polygon) are found from the rest positions unless
-    given.  The rest texture coordinates are made as :func:`make_mesh` makes them.
+    along each side of the group's polygon) are, unless given, the faces' boundary loop
+    cut at the corners (each side's vertices then checked to lie on it at rest).  The
+    rest texture coordinates are made as :func:`make_mesh` makes them.
 
     Raises ValueError naming what does not fit: faces that are not a disk, a boundary that
     is not the basic tile's outline, paired sides with different vertex counts.

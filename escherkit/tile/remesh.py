@@ -51,6 +51,11 @@ ACROSS = 0.5
 BOUNDARY_FLOORS = (0.002, 0.125)
 
 
+def _orient(p, q, r) -> float:
+    """Twice the signed area of the triangle (p, q, r): positive when counter-clockwise."""
+    return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+
 class _Triangulation:
     """A triangulation being edited: triangles (ccw vertex triples) and a map from each
     directed edge to the triangle that holds it; boundary edges run counter-clockwise."""
@@ -64,12 +69,10 @@ class _Triangulation:
 
     # ---------------------------------------------------------------- predicates
     def orient(self, a, b, c) -> float:
-        (ax, ay), (bx, by), (cx, cy) = self.P[a], self.P[b], self.P[c]
-        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        return _orient(self.P[a], self.P[b], self.P[c])
 
     def orient_pt(self, a, b, q) -> float:
-        (ax, ay), (bx, by) = self.P[a], self.P[b]
-        return (bx - ax) * (q[1] - ay) - (by - ay) * (q[0] - ax)
+        return _orient(self.P[a], self.P[b], q)
 
     def incircle(self, a, b, c, d) -> bool:
         """Whether d lies strictly inside the circumcircle of the ccw triangle (a, b, c)."""
@@ -199,9 +202,8 @@ class _Triangulation:
 
 
 def _segments_cross(p1, p2, q1, q2) -> bool:
-    def o(a, b, c):
-        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-    return (o(p1, p2, q1) * o(p1, p2, q2) <= 0) and (o(q1, q2, p1) * o(q1, q2, p2) <= 0)
+    return (_orient(p1, p2, q1) * _orient(p1, p2, q2) <= 0
+            and _orient(q1, q2, p1) * _orient(q1, q2, p2) <= 0)
 
 
 def _ear_clip(T: _Triangulation, loop: list):
@@ -257,9 +259,9 @@ def _circumcentre(P, tri):
 
 def _shape_of(P, tri):
     """(circumradius, shortest edge, area) of a triangle."""
-    a, b, c = (np.asarray(P[v]) for v in tri)
-    la, lb, lc = np.linalg.norm(b - c), np.linalg.norm(c - a), np.linalg.norm(a - b)
-    area = 0.5 * abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+    a, b, c = (P[v] for v in tri)
+    la, lb, lc = math.dist(b, c), math.dist(c, a), math.dist(a, b)
+    area = 0.5 * abs(_orient(a, b, c))
     R = la * lb * lc / (4 * area) if area > 0 else math.inf
     return R, min(la, lb, lc), area
 
