@@ -183,19 +183,22 @@ def test_stretch_is_one_for_a_similarity_and_the_ratio_otherwise():
 
 
 @pytest.mark.parametrize("name", ["o", "xx", "**", "*x", "o/hexagon"])
-def test_the_balanced_inverse_reproduces_the_tile(name):
+@pytest.mark.parametrize("weight_range", [(0.05, 0.95), (0.005, 0.995)])
+def test_the_balanced_inverse_reproduces_the_tile(name, weight_range):
     """Item 9 (issue 18): (theta, potential) for the balanced form gives the tile back to
-    round-off; directed theta read into the balanced embedding does not."""
+    round-off, in the paper's weight range and in escherize's (the smoothed |c| of the
+    inverse is the embedding's, whatever the range); directed theta read into the
+    balanced embedding does not."""
     g = ek.get_group(name)
     mesh = ek.make_mesh(g, 5)
-    emb = ek.OrbifoldTutte(mesh, g)
+    emb = ek.OrbifoldTutte(mesh, g, weight_range=weight_range)
     assert emb.laplacian == "balanced"
     rng = np.random.default_rng(1)
     with torch.no_grad():
         emb.potential.copy_(torch.from_numpy(rng.normal(0, 0.3, len(mesh.faces))))
         V = emb(ek.random_theta(mesh, 2.0, 3)).numpy()
     theta, potential = tile_parameters(emb, V)
-    back = ek.OrbifoldTutte(mesh, g)
+    back = ek.OrbifoldTutte(mesh, g, weight_range=weight_range)
     with torch.no_grad():
         back.potential.copy_(torch.from_numpy(potential))
         W = back(torch.from_numpy(theta)).numpy()

@@ -61,11 +61,8 @@ def test_remeshed_tile_keeps_its_outline_and_conditions_and_has_no_slivers(name)
             assert off < 1e-12 * (1 + np.abs(W).max())
     # no interior edge along one straight side of the basic shape (degenerate at rest)
     lines = shape_lines(new, g)
-    E = new.edges
-    inner = [(i, j) for i, j in E if i < j and not (lines[i] and lines[j] and
-                                                   abs(int(np.nonzero(loop == i)[0][0]) -
-                                                       int(np.nonzero(loop == j)[0][0]))
-                                                   in (1, len(loop) - 1))]
+    outline = {frozenset(e) for e in zip(loop, np.roll(loop, -1))}
+    inner = [(i, j) for i, j in new.edges if i < j and frozenset((i, j)) not in outline]
     assert not [(i, j) for i, j in inner if lines[i] & lines[j]]
     # the embedding takes it (the pairing of every boundary vertex still holds at rest)
     # and the inverse gives weights that reproduce it
