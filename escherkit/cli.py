@@ -380,7 +380,7 @@ def _escherize(args) -> int:
                       "(farther than the best starts)", flush=True)
                 return
             print(f"  {row['group']:12s} procrustes distance {row['distance']:.4f}  "
-                  f"{'valid' if row['valid'] else 'INVALID'}  {row['seconds']:.1f} s",
+                  f"{_validity(row['valid'])}  {row['seconds']:.1f} s",
                   flush=True)
 
         print(f"escherize {args.target}: {len(target)}-point outline, groups "
@@ -402,6 +402,11 @@ def _escherize(args) -> int:
           f"{colour}\nresults in {result.run_dir} ({time.perf_counter() - t0:.1f} s: fit "
           f"{t_fit - t0:.1f} s, remesh + map + save {time.perf_counter() - t_fit:.2f} s)")
     return 0
+
+
+def _validity(valid) -> str:
+    """A table row's ``valid`` in words (None: not checked, farther than a valid tile)."""
+    return "not checked" if valid is None else ("valid" if valid else "INVALID")
 
 
 def _picture_size(text: str) -> tuple[int, int]:

@@ -424,3 +424,32 @@ def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
     kept = run.lat[0]
     run.solve()
     assert run.lat[0] == kept
+
+
+def test_threads_give_the_same_fit_as_one_thread_from_cold_caches():
+    # a fresh process: the meshes, systems and their orderings are made while the
+    # threads start (a shared system's ordering was once chosen by two threads at once)
+    import subprocess
+    import sys
+
+    code = (
+        "import json, numpy as np\n"
+        "from escherkit.fit.escherize import FitConfig, escherize_groups\n"
+        "from escherkit.fit.outline import load_outline, simplify_outline\n"
+        "t = simplify_outline(load_outline('bird'), 60)\n"
+        f"kw = {{**{TINY!r}, 'starts': 2}}\n"
+        "out = {}\n"
+        "for w in (2, 1):\n"
+        "    walls = {}\n"
+        "    best, table = escherize_groups(t, ['o', '2222', '632', 'xx'],\n"
+        "        FitConfig(**kw, workers=w, refine_groups=3, finish=2), timings=walls)\n"
+        "    out[w] = [best.group, best.distance, best.theta.tolist(),\n"
+        "              [r['distance'] for r in table], sorted(walls)]\n"
+        "print(json.dumps(out))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    out = json.loads(res.stdout)
+    assert out["2"][:4] == out["1"][:4]       # bit for bit
+    assert out["1"][4] == ["check", "explore", "finish", "global", "results"]
+    with pytest.raises(ValueError, match="workers"):
+        FitConfig(workers=-1)

@@ -41,6 +41,10 @@ end.  Every step of the refinement keeps the tile inside float64's extent bound 
 its lattice map (:meth:`_Run.solve`, as :func:`~escherkit.tile.embedding.safe_step` does
 for the optimiser).  For the translation groups the fit moves the balanced Laplacian's
 face potential as well as theta (the symmetric weights alone do not reach every tile).
+The groups' global starts and the runs go to threads, one per core (``FitConfig.workers``;
+SuperLU and most array operations release the GIL); every run is independent, so the
+result is the same for any count.  Of the explored groups only those closer than the
+best valid tile so far are checked (:func:`~escherkit.check_tile`, closest first).
 """
 
 from __future__ import annotations
@@ -48,8 +52,10 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
 import time
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,7 +67,7 @@ from threadpoolctl import threadpool_limits
 
 from ..groups import GroupSpec, get_group, group_names
 from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
-from ..tile.bounds import MAX_EXTENT_RATIO, extent_ratio
+from ..tile.bounds import MAX_EXTENT_RATIO
 from ..tile.checks import check_tile
 from ..tile.embedding import (
     circulation_matrix,
@@ -110,6 +116,8 @@ class FitConfig:
     sub-sample phases of the start scores (1: whole-sample shifts).
     ``potential``: for the translation groups (balanced Laplacian) the face potential is
     fitted with theta (rate ``lr_potential``), not only the symmetric weights.
+    ``workers``: threads for the groups' global starts and the runs (0: one per core);
+    any count gives the same result.
     """
 
     boundary_vertices: int = 64
@@ -135,6 +143,7 @@ class FitConfig:
     weight_range: tuple = (0.005, 0.995)
     lattice: bool = True
     seed: int = 0
+    workers: int = 0
 
     def __post_init__(self):
         for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts",
@@ -144,7 +153,7 @@ class FitConfig:
             check_int("mesh_resolution", self.mesh_resolution, 3,
                       what="None (from boundary_vertices) or an int >= 3")
         for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
-                     "match_vertices", "refine_groups", "finish"):
+                     "match_vertices", "refine_groups", "finish", "workers"):
             check_int(name, getattr(self, name), 0)
         for name in ("lr", "lr_lattice", "lr_potential"):
             check_number(name, getattr(self, name), 0.0, low_open=True)
@@ -163,6 +172,16 @@ class FitConfig:
 
         k = len(_shape_corners(get_group(group).corners))
         return max(3, round(self.boundary_vertices / k) + 1)
+
+    def thread_count(self) -> int:
+        """Threads of :func:`escherize_groups`: ``workers``, or with 0 one per core of
+        this process (the result is the same for any count)."""
+        if self.workers:
+            return self.workers
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:   # not on Linux
+            return os.cpu_count() or 1
 
     def to_dict(self) -> dict:
         return config_dict(self)
@@ -187,7 +206,7 @@ class FitResult:
     phi: float
     distance: float
     start_distance: float
-    valid: bool
+    valid: bool | None   # None: not checked (escherize_groups: farther than a valid one)
     seconds: float
     config: FitConfig
     history: list = field(default_factory=list)
@@ -276,7 +295,11 @@ def _setup(group: str, resolution: int):
     keeps its Tutte system and fill-reducing ordering, the space its null space)."""
     g = get_group(group)
     mesh = make_mesh(g, resolution)
-    return mesh, boundary_space(mesh, g)
+    space = boundary_space(mesh, g)
+    tutte_system(mesh, g).fill_ordering()   # (before any thread factorises it)
+    if len(tutte_system(mesh, g).roles.gauge):
+        _circulation(mesh, g.name)
+    return mesh, space
 
 
 _CIRCULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -831,6 +854,7 @@ class _Tile:
             cfg.potential and self.balanced) else None
         self.reverse = self.system.reverse
         self.n_lat = n_lattice_params(g) if cfg.lattice else 0
+        self.root_area = math.sqrt(abs(g.area))   # of the tile, whatever its lattice map
 
     def weights(self, theta, phi):
         sig = 1.0 / (1.0 + np.exp(-theta))
@@ -873,7 +897,8 @@ class _Tile:
         passes near the area bound often and leaves it again, and the saved tile's
         interior is made anew."""
         V = x.reshape(-1, 2) @ self.lattice(lat).T
-        return extent_ratio(self.mesh.group, V) <= MAX_EXTENT_RATIO
+        # (extent_ratio, without its checks: a lattice map keeps the tile's area)
+        return float(np.linalg.norm(V.max(0) - V.min(0))) <= MAX_EXTENT_RATIO * self.root_area
 
     def value_grad(self, solved, lat, loss):
         """``loss(P) -> (value, dvalue/dP)`` on the loop (b,2) of the deformed tile, given
@@ -970,20 +995,46 @@ def _follow(run: _Run, steps: int, cfg: FitConfig):
 def _explore(stage: _Stage, cfg: FitConfig) -> list[_Run]:
     """Every start of ``stage`` followed (``fit_steps`` steps, :func:`_follow`) and
     refined ``explore_steps`` steps; the runs, best first."""
-    tile = _Tile(stage, cfg)
-    runs = []
-    for s in stage.starts:
-        run = _Run(start=s, tile=tile, theta=np.zeros(stage.mesh.n_edges),
-                   phi=np.zeros(len(stage.mesh.faces)) if tile.C is not None else None,
-                   lat=_lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0))
-        _follow(run, cfg.fit_steps, cfg)
-        rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
-            [cfg.lr_lattice] if tile.n_lat else [])
-        run.opt = _Adam(run.params(), rates)
-        runs.append(run)
-    _refine_runs(stage, runs, min(cfg.explore_steps, cfg.steps), cfg)
+    runs = _new_runs(stage, cfg)
+    for run in runs:
+        _explore_run(stage, run, cfg)
     runs.sort(key=lambda r: r.loss)
     return runs
+
+
+def _new_runs(stage: _Stage, cfg: FitConfig) -> list[_Run]:
+    """A run for every start of ``stage`` (one :class:`_Tile` shared: it holds no state
+    of a run), at the rest weights and the start's lattice."""
+    tile = _Tile(stage, cfg)
+    return [_Run(start=s, tile=tile, theta=np.zeros(stage.mesh.n_edges),
+                 phi=np.zeros(len(stage.mesh.faces)) if tile.C is not None else None,
+                 lat=_lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0))
+            for s in stage.starts]
+
+
+def _explore_run(stage: _Stage, run: _Run, cfg: FitConfig) -> float:
+    """One run followed onto its start and refined ``explore_steps`` steps; its seconds
+    (each run is independent of the others: runs go to threads, :func:`_pool_map`)."""
+    t0 = time.perf_counter()
+    _follow(run, cfg.fit_steps, cfg)
+    tile = run.tile
+    rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
+        [cfg.lr_lattice] if tile.n_lat else [])
+    run.opt = _Adam(run.params(), rates)
+    _refine_runs(stage, [run], min(cfg.explore_steps, cfg.steps), cfg)
+    return time.perf_counter() - t0
+
+
+def _pool_map(fn, items: list, workers: int) -> list:
+    """``[fn(x) for x in items]``, on up to ``workers`` threads (the sparse
+    factorisations and most array operations release the GIL).  Every item is
+    independent of the others and deterministic, so the results do not depend on
+    ``workers``; the BLAS stays on one thread (:func:`single_thread`)."""
+    workers = min(workers, len(items))
+    if workers <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(fn, items))
 
 
 def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
@@ -1012,10 +1063,15 @@ def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
             run.loss = value
 
 
+def _checked(mesh: TileMesh, group: GroupSpec, V: np.ndarray, A: np.ndarray) -> bool:
+    """:func:`check_tile` of the tile as it is saved: under its lattice map."""
+    return check_tile(mesh, group.deformed(A), V @ A.T).ok
+
+
 def _result(stage: _Stage, runs: list[_Run], cfg: FitConfig,
-            t_refine: float = 0.0) -> FitResult:
-    """The best run of ``stage`` as a checked :class:`FitResult` (its history one row per
-    run)."""
+            t_refine: float = 0.0, check: bool = True) -> FitResult:
+    """The best run of ``stage`` as a :class:`FitResult` (its history one row per run),
+    checked unless not ``check`` (then ``valid`` is None)."""
     t0 = time.perf_counter()
     g, target, mesh, space = stage.group, stage.target, stage.mesh, stage.space
     history = []
@@ -1032,18 +1088,19 @@ def _result(stage: _Stage, runs: list[_Run], cfg: FitConfig,
         if best is None or dist < best[0]:
             best = (dist, run, V, A, start_dist)
     dist, run, V, A, start_dist = best
-    report = check_tile(mesh, g.deformed(A), V @ A.T)   # the tile as saved: under its lattice
+    valid = _checked(mesh, g, V, A) if check else None
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
     lat = run.lat if run.tile.n_lat else np.zeros(n_lattice_params(g))
     potential = None if run.phi is None else run.phi.copy()
     seconds = stage.seconds + t_refine + time.perf_counter() - t0
     return FitResult(g.name, mesh, run.theta.copy(), np.array(lat, dtype=np.float64), V,
-                     phi, dist, start_dist, report.ok, seconds, cfg, history,
+                     phi, dist, start_dist, valid, seconds, cfg, history,
                      potential=potential)
 
 
 def escherize_groups(target, groups=None, config: FitConfig | None = None,
-                     progress=None) -> tuple[FitResult, list[dict]]:
+                     progress=None, timings: dict | None = None
+                     ) -> tuple[FitResult, list[dict]]:
     """Fit every group of ``groups`` (default :func:`shape_groups`); the best valid one by
     procrustes distance and a table row per group (group, distance, valid, seconds).
 
@@ -1053,7 +1110,12 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     ``config.finish`` runs that come closest after that, over all those groups, are
     refined to the end: a run that is behind after the exploration rarely wins.  The
     groups not explored keep ``distance`` None and ``refined`` False in the table.  If
-    none of the explored groups gives a valid tile, the next ones are explored.
+    none of the explored groups gives a valid tile, the next ones are explored.  The
+    explored groups are checked (:func:`~escherkit.check_tile`) closest first until one
+    is valid; those farther keep ``valid`` None (not checked: they cannot win).
+    ``timings`` (a dict, when given) receives the wall seconds of the stages: ``global``
+    (every group's start), ``explore``, ``finish``, ``results`` (the best tile of each
+    group solved and measured) and ``check``.
     """
     cfg = config or FitConfig()
     groups = shape_groups() if groups in (None, "auto") else list(groups)
@@ -1062,7 +1124,12 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     target = as_outline(target, "target")
     with single_thread():
         sampling = _target_sampling(target)
-        stages = [_global_stage(target, name, cfg, sampling) for name in groups]
+        for name in groups:   # the meshes and systems made once, before the threads
+            _setup(get_group(name).name, cfg.resolution_for(name))
+        clock = time.perf_counter()
+        stages = _pool_map(lambda name: _global_stage(target, name, cfg, sampling), groups,
+                           cfg.thread_count())
+        walls = {"global": time.perf_counter() - clock}
         order = sorted(range(len(stages)), key=lambda i: stages[i].score)
         quota = cfg.refine_groups or len(stages)
         rows: dict[int, dict] = {}
@@ -1071,7 +1138,17 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         while done < len(order) and (best is None or done < quota):
             batch = order[done:max(quota, done + 1)]
             done += len(batch)
-            for i, r in zip(batch, _fit_batch([stages[i] for i in batch], cfg)):
+            results = _fit_batch([stages[i] for i in batch], cfg, walls, check=False)
+            clock = time.perf_counter()
+            # checked closest first, until one is valid: those farther cannot win
+            for r in sorted(results, key=lambda r: r.distance):
+                if best is not None and r.distance >= best.distance:
+                    break
+                r.valid = _checked(r.mesh, get_group(r.group), r.V, r.A)
+                if r.valid:
+                    best = r
+            walls["check"] = walls.get("check", 0.0) + time.perf_counter() - clock
+            for i, r in zip(batch, results):
                 rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
                            "start_score": stages[i].score_or_none,
                            "start_distance": r.start_distance,
@@ -1079,8 +1156,6 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
                            "refined": True, "steps": max(h["steps"] for h in r.history)}
                 if progress is not None:
                     progress(rows[i])
-                if r.valid and (best is None or r.distance < best.distance):
-                    best = r
     for i, st in enumerate(stages):
         if i not in rows:
             rows[i] = {"group": st.group.name, "distance": None, "valid": None,
@@ -1090,28 +1165,55 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
             if progress is not None:
                 progress(rows[i])
     table = [rows[i] for i in range(len(stages))]
+    if timings is not None:
+        timings.update(walls)
     if best is None:
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))
     return best, table
 
 
-def _fit_batch(stages: list[_Stage], cfg: FitConfig) -> list[FitResult]:
+def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,
+               check: bool = True) -> list[FitResult]:
     """Every start of each stage explored; of all their runs the ``cfg.finish`` closest
     (0: the best of each stage) refined to the end; the best run of each stage as a
-    result."""
-    explored, seconds = [], []
-    for st in stages:
-        t0 = time.perf_counter()
-        explored.append(_explore(st, cfg))
-        seconds.append(time.perf_counter() - t0)
+    result, checked when ``check``.  The runs go to ``cfg.workers`` threads
+    (:func:`_pool_map`).  ``walls``: the wall seconds of the exploration, the finish and
+    the results are added to it."""
+    walls = {} if walls is None else walls
+    clock = [time.perf_counter()]
+
+    def lap(key):
+        now = time.perf_counter()
+        walls[key] = walls.get(key, 0.0) + now - clock[0]
+        clock[0] = now
+
+    workers = cfg.thread_count()
+    explored = [_new_runs(st, cfg) for st in stages]
+    jobs = [(i, run) for i, runs in enumerate(explored) for run in runs]
+    took = _pool_map(lambda job: _explore_run(stages[job[0]], job[1], cfg), jobs, workers)
+    seconds = [0.0] * len(stages)
+    for (i, _), t in zip(jobs, took):
+        seconds[i] += t
+    for runs in explored:
+        runs.sort(key=lambda r: r.loss)
+    lap("explore")
     # the runs closest after the exploration, over all these groups, go on
     pool = sorted(((r.loss, i, k) for i, runs in enumerate(explored)
                    for k, r in enumerate(runs)), key=lambda t: t[0])
     finish = pool[:cfg.finish] if cfg.finish else [(0.0, i, 0) for i in range(len(stages))]
     rest = cfg.steps - min(cfg.explore_steps, cfg.steps)
-    for _, i, k in finish:
+
+    def go_on(job):
+        _, i, k = job
         t0 = time.perf_counter()
         _refine_runs(stages[i], [explored[i][k]], rest, cfg)
-        seconds[i] += time.perf_counter() - t0
-    return [_result(st, runs, cfg, s) for st, runs, s in zip(stages, explored, seconds)]
+        return time.perf_counter() - t0
+
+    for (_, i, _), t in zip(finish, _pool_map(go_on, finish, workers)):
+        seconds[i] += t
+    lap("finish")
+    results = _pool_map(lambda i: _result(stages[i], explored[i], cfg, seconds[i], check),
+                        list(range(len(stages))), workers)
+    lap("results")
+    return results

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 import weakref
 from dataclasses import dataclass
 
@@ -560,6 +561,12 @@ class TutteSystem:
         """
         if self._ordering is not None:
             return self._ordering
+        with _ORDERING_LOCK:   # (threads may factorise one system at once: made once)
+            if self._ordering is None:
+                self._choose_ordering()
+        return self._ordering
+
+    def _choose_ordering(self):
         rows, indptr, size = self._pattern()
         data = self._data(np.full(self.n_edges, 0.5))
         A = sp.csc_matrix((data, rows, indptr), shape=(size, size))
@@ -584,7 +591,6 @@ class TutteSystem:
             cost = self.ordering_costs
             name = "metis" if cost["metis"] <= METIS_GAIN * cost["mmd"] else "mmd"
         self.ordering_used, self._ordering = name, orders[name]
-        return self._ordering
 
     def factorize(self, w: np.ndarray) -> Factorization:
         """Sparse LU factors of ``A(w)`` (or of its complex form), ready to solve.
@@ -620,6 +626,7 @@ class TutteSystem:
         return float(np.max(np.abs(r[mask]))) if mask.any() else 0.0
 
 
+_ORDERING_LOCK = threading.Lock()
 ORDERINGS = ("auto", "mmd", "metis")  # fill-reducing orderings, see TutteSystem
 METIS_GAIN = 0.8  # "auto" takes nested dissection when it needs <= 80 % of the work
 SERIAL_BLAS_MIN = 2000  # unknowns from which SuperLU's BLAS calls run on one thread
