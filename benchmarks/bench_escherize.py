@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from escherkit.fit.escherize import (
+    METHODS,
     FitConfig,
     _setup,
     escherize_groups,
@@ -69,10 +70,9 @@ from escherkit.guidance.image_target import load_picture
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
 ROOT = Path(__file__).resolve().parent.parent
-#: the commit whose escherize is the "previous method" by default (the last before the
-#: second round of issue 20's speed work; commit 7f201be, escherkit 0.2, no longer runs
-#: against this checkout's modules)
-PREVIOUS = "2a23244"
+#: the commit whose escherize is the "previous method" by default: the last before the
+#: third round of issue 20's speed work (threads, ...); 2a23244 was the second round's
+PREVIOUS = "5a33407"
 
 
 def heldout_targets(folder=HELDOUT) -> dict:
@@ -160,6 +160,10 @@ def _arguments(argv):
                     help="folder of outline files and/or pictures")
     ap.add_argument("--groups", default="auto", help="comma-separated groups or auto")
     ap.add_argument("--steps", type=int, default=None, help="refinement steps per group")
+    ap.add_argument("--method", default="tutte", choices=METHODS,
+                    help="the refinement (FitConfig.method)")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="threads of the fit (0: one per core; 1: the serial fit)")
     ap.add_argument("--quick", action="store_true", help="2 targets, 2 groups, few steps")
     ap.add_argument("--previous", default=PREVIOUS, help="commit of the previous method")
     ap.add_argument("--no-previous", action="store_true", help="skip the previous method")
@@ -187,13 +191,16 @@ def _save_row(best, table, path, picture, outline, out: Path) -> dict:
 def _fit_row(name, path, P, picture, groups, cfg, previous, prev_cfg, args) -> dict:
     """One target: ours (and the references) fitted, the row of numbers."""
     t0, c0 = time.perf_counter(), time.process_time()
-    best, table = escherize_groups(P, groups, cfg)
+    walls = {}
+    best, table = escherize_groups(P, groups, cfg, timings=walls)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    glob = sum(r["global_seconds"] for r in table)
     loop = best.tile[best.mesh.boundary_loop]
     row = {"target": name, "points": len(P), "group": best.group,
            "distance": best.distance, "valid": bool(best.valid), "wall_s": wall,
-           "cpu_s": cpu, "global_s": glob, "refine_s": wall - glob,
+           "cpu_s": cpu, "global_s": walls["global"],
+           "refine_s": walls["explore"] + walls["finish"],
+           "explore_s": walls["explore"], "finish_s": walls["finish"],
+           "check_s": walls["results"] + walls["check"],
            "sampling_residual": sampling_residual(loop, P, cfg.n_samples), "groups": table}
     if previous is not None:
         row["old_measure"] = previous[1].procrustes_distance(loop, P, cfg.n_samples)
@@ -235,6 +242,11 @@ def _header(previous: bool, save: bool) -> str:
     return head
 
 
+def cfg_threads(args) -> int:
+    """The threads the fit runs on (``--workers``, 0: one per core)."""
+    return FitConfig(workers=args.workers).thread_count()
+
+
 def _summary(rows: list, meshing: float, args, commit: str | None):
     med = statistics.median
     d = [r["distance"] for r in rows]
@@ -247,9 +259,12 @@ def _summary(rows: list, meshing: float, args, commit: str | None):
         keys = sorted({k for r in rows for k in r["save_parts"]})
         parts = ", saving " + f"{med(r['save_s'] for r in rows):.2f} (" + ", ".join(
             f"{k} {med(r['save_parts'].get(k, 0.0) for r in rows):.2f}" for k in keys) + ")"
-    print(f"breakdown (median s per target): meshing {meshing:.2f} (once per process), global "
-          f"stage {med(r['global_s'] for r in rows):.2f}, refinement "
-          f"{med(r['refine_s'] for r in rows):.2f}{parts}")
+    print(f"breakdown (median wall s per target, {cfg_threads(args)} threads): meshing "
+          f"{meshing:.2f} (once per process), global stage "
+          f"{med(r['global_s'] for r in rows):.2f}, refinement "
+          f"{med(r['refine_s'] for r in rows):.2f} (exploration "
+          f"{med(r['explore_s'] for r in rows):.2f}, finish {med(r['finish_s'] for r in rows):.2f}"
+          f"), results and check {med(r['check_s'] for r in rows):.2f}{parts}")
     if args.save:
         def m(key):
             v = [r[key] for r in rows if r.get(key) is not None]
@@ -282,7 +297,7 @@ def main(argv=None) -> list[dict]:
         kw = {"steps": 5, "explore_steps": 2, "fit_steps": 5, "offsets": 4, "starts": 1}
     if args.steps is not None:
         kw["steps"] = args.steps
-    cfg = FitConfig(**kw)
+    cfg = FitConfig(**kw, workers=args.workers, method=args.method)
     previous = None if (args.no_previous or args.no_baseline) else previous_method(
         args.previous)
     prev_cfg = previous[0].FitConfig(**kw) if previous is not None else None

@@ -379,6 +379,9 @@ def _escherize(args) -> int:
                       f"{'none' if score is None else f'{score:.4f}'}: not refined "
                       "(farther than the best starts)", flush=True)
                 return
+            if row["distance"] is None:
+                print(f"  {row['group']:12s} no simple outline came of its starts", flush=True)
+                return
             print(f"  {row['group']:12s} procrustes distance {row['distance']:.4f}  "
                   f"{_validity(row['valid'])}  {row['seconds']:.1f} s",
                   flush=True)

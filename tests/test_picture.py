@@ -134,6 +134,10 @@ def test_the_saved_mesh_is_cleaner_than_the_fit_and_stays_valid(target, group):
     assert q["smallest_angle_degrees"] >= before["smallest_angle_degrees"]
     # the picture map keeps to the goals (a weaker pull where a strong one stretches)
     assert q["stretch"] <= 1.3 and q["stretch_above_4"] <= 0.01
+    if fit.mesh.remeshed:   # the fit made the clean tile itself: it is saved as it is
+        assert np.array_equal(saved.mesh.faces, fit.mesh.faces)
+        np.testing.assert_allclose(saved.V, fit.tile, atol=1e-12 * np.abs(fit.tile).max())
+        return
     # the boundary is the fitted one, its vertices the new mesh's first (edges may be
     # split at their midpoints): the procrustes distance does not move
     loop = fit.mesh.boundary_loop

@@ -1,6 +1,6 @@
 """Escherization by outline fitting: the tileable shape closest to a target outline.
 
-For one group the search runs in two stages (issue 8, items 3-6):
+For one group the search runs in two stages (issue 8, items 3-6; issue 20, item 3):
 
 1. **A global start.**  The group's boundary conditions are linear in the boundary
    vertices: every tileable boundary is ``x = x0 + N z`` (the null space ``N`` of the
@@ -14,16 +14,30 @@ For one group the search runs in two stages (issue 8, items 3-6):
    placements cost milliseconds: uniform placements at many offsets (and rotations), the
    best refined by coordinate descent on the corners.  ``Q`` gives the lattice
    parameters (``Q^-1 = similarity * A``).
-2. **Refinement in the always-valid space.**  The start may self-overlap; it is never
-   used as a tile.  Edge parameters theta (weights in a wide range) are fitted so that the
-   embedding's boundary follows the start (a vertex-wise loss, well conditioned), then
-   theta and the lattice parameters minimise the differentiable procrustes distance to
-   the target (:func:`escherkit.fit.outline.procrustes_loss`): every iterate is a valid tile
-   (paper, Theorem 1), and a step costs one sparse factorisation and one adjoint solve.
+2. **Refinement in boundary space** (``FitConfig.method="boundary"``, an alternative;
+   :mod:`escherkit.fit.boundary`).  ``z`` and the lattice parameters minimise the
+   procrustes distance to the target directly, by L-BFGS, the outline kept simple (a
+   step that makes it cross itself is refused, and a barrier keeps its parts apart): no
+   linear system per step.  A start that crosses itself is first followed by a Tutte
+   tile (below; ``fit_steps`` steps), whose outline is simple.  Any simple outline that
+   meets the boundary conditions bounds a valid tile (paper, Theorem 1, on a mesh made
+   for it): the closest outline is triangulated anew
+   (:func:`~escherkit.tile.remesh.remesh_outline`) and its weights found by the inverse
+   (:func:`~escherkit.tile.inverse.tile_parameters`), so the tile is a point of the
+   always-valid space with the fitted outline exactly.  Where that fails (an outline too
+   thin for the weight range; ``FitConfig.realize`` outlines tried), the closest is
+   refined as a Tutte tile of the regular mesh instead.
+3. **Refinement in the always-valid space** (``method="tutte"``, the default, and the
+   fallback of the other).  Edge
+   parameters theta (weights in a wide range) are fitted so that the embedding's
+   boundary follows the start (a vertex-wise loss, well conditioned), then theta and the
+   lattice parameters minimise the differentiable procrustes distance to the target
+   (:func:`escherkit.fit.outline.procrustes_loss`): every iterate is a valid tile (paper,
+   Theorem 1), and a step costs one sparse factorisation and one adjoint solve.
 
 Several starts are refined (the better half of them simple boundaries: the closest
-placements often self-intersect, and no tile can follow such a start) and the best by
-procrustes distance is kept; every result is checked with :func:`escherkit.check_tile`.
+placements often self-intersect) and the best by procrustes distance is kept; every
+result is checked with :func:`escherkit.check_tile`.
 :func:`escherize_groups` gives every group its global start and refines only the groups
 whose starts come closest to the target (``FitConfig.refine_groups``).
 
@@ -50,6 +64,7 @@ best valid tile so far are checked (:func:`~escherkit.check_tile`, closest first
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import math
 import os
@@ -76,6 +91,7 @@ from ..tile.embedding import (
     weight_range_bounds,
 )
 from ..tile.mesh import TileMesh, _shape_corners, make_mesh
+from .boundary import lattice_gradient, lattice_map, refine_boundary
 from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
 from .outline import (
     _shift_scores,
@@ -88,7 +104,7 @@ from .outline import (
     resample_closed,
     target_samples,
 )
-from .saving import is_picture, save_fit
+from .saving import is_picture, save_fit, tile_from_outline
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "global_starts", "is_picture", "save_fit", "shape_groups"]
@@ -97,6 +113,10 @@ __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_
 def shape_groups() -> list[str]:
     """Every group whose tile can change shape (all but the four mirror-only ones)."""
     return [g for g in group_names() if not get_group(g).is_rigid]
+
+
+METHODS = ("boundary", "tutte")
+"""The refinements of :class:`FitConfig` (``method``)."""
 
 
 @dataclass
@@ -118,6 +138,17 @@ class FitConfig:
     fitted with theta (rate ``lr_potential``), not only the symmetric weights.
     ``workers``: threads for the groups' global starts and the runs (0: one per core);
     any count gives the same result.
+    ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in the space of tileable
+    boundaries, kept simple, ``boundary_steps`` L-BFGS steps, :mod:`escherkit.fit.boundary`;
+    a start that crosses itself is first followed by a Tutte tile, ``fit_steps`` steps;
+    then up to ``realize`` of the closest outlines, over all the groups explored, are made
+    tiles of their own, the outline triangulated anew and the weights found by the
+    inverse, until one is valid; if none is, the closest is followed by a Tutte tile of the
+    regular mesh and refined ``steps`` steps as such); "tutte": every step a Tutte tile
+    of the regular mesh (``fit_steps``, ``explore_steps``, ``steps``, ``finish``).  On
+    the 12 held-out outlines "boundary" is closer on 8 (worm 0.0197 against 0.0484) but
+    farther on 3 (otter 0.155 against 0.087) and its median is 0.0162 against 0.0117,
+    so it is not the default.
     """
 
     boundary_vertices: int = 64
@@ -144,6 +175,9 @@ class FitConfig:
     lattice: bool = True
     seed: int = 0
     workers: int = 0
+    method: str = "tutte"
+    boundary_steps: int = 60
+    realize: int = 2
 
     def __post_init__(self):
         for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts",
@@ -153,7 +187,8 @@ class FitConfig:
             check_int("mesh_resolution", self.mesh_resolution, 3,
                       what="None (from boundary_vertices) or an int >= 3")
         for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
-                     "match_vertices", "refine_groups", "finish", "workers"):
+                     "match_vertices", "refine_groups", "finish", "workers",
+                     "boundary_steps", "realize"):
             check_int(name, getattr(self, name), 0)
         for name in ("lr", "lr_lattice", "lr_potential"):
             check_number(name, getattr(self, name), 0.0, low_open=True)
@@ -162,6 +197,9 @@ class FitConfig:
             check_bool(name, getattr(self, name))
         check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
         self.weight_range = check_weight_range(self.weight_range)
+        if self.method not in METHODS:
+            raise ValueError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
+                             f"{self.method!r}")
 
     def resolution_for(self, group: GroupSpec | str) -> int:
         """Mesh resolution: ``mesh_resolution``, or the one whose boundary loop has about
@@ -359,11 +397,7 @@ def _linear_part(kind: str, q: np.ndarray, R: np.ndarray | None) -> np.ndarray:
 
 
 def _lattice_np(kind: str, p: np.ndarray) -> np.ndarray:
-    if kind == "similarity":
-        return np.array([[math.exp(p[0]), p[1]], [0.0, math.exp(-p[0])]])
-    if kind == "stretch":
-        return np.diag([math.exp(p[0]), math.exp(-p[0])])
-    return np.eye(2)
+    return lattice_map(kind, p)
 
 
 def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> float:
@@ -765,6 +799,11 @@ def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
         cfg = config or FitConfig()
         target = as_outline(target, "target")
         stage = _global_stage(target, group, cfg)
+        if cfg.method == "boundary":
+            rows, best = _pick_boundary([stage], cfg, {}, None)
+            if best is not None:
+                return best
+            cfg = dataclasses.replace(cfg, method="tutte")   # none: the Tutte refinement
         runs = _explore(stage, cfg)
         _refine_runs(stage, runs[:1], cfg.steps - min(cfg.explore_steps, cfg.steps), cfg)
         return _result(stage, runs, cfg)
@@ -912,12 +951,9 @@ class _Tile:
         gx[self.loop] = gP @ A
         gw = factors.gradient(x, gx.ravel())
         g_theta, g_phi = self.weights_vjp(gw, cache)
-        g_lat = np.zeros(self.n_lat)
-        if self.n_lat and lat is not None:
-            gA = gP.T @ Vl
-            g_lat[0] = gA[0, 0] * A[0, 0] - gA[1, 1] * A[1, 1]
-            if self.n_lat > 1:
-                g_lat[1] = gA[0, 1]
+        g_lat = lattice_gradient(self.kind, A, gP.T @ Vl, self.n_lat if lat is not None else 0)
+        if lat is None:
+            g_lat = np.zeros(self.n_lat)
         return value, g_theta, g_phi, g_lat
 
 
@@ -1006,10 +1042,13 @@ def _new_runs(stage: _Stage, cfg: FitConfig) -> list[_Run]:
     """A run for every start of ``stage`` (one :class:`_Tile` shared: it holds no state
     of a run), at the rest weights and the start's lattice."""
     tile = _Tile(stage, cfg)
-    return [_Run(start=s, tile=tile, theta=np.zeros(stage.mesh.n_edges),
-                 phi=np.zeros(len(stage.mesh.faces)) if tile.C is not None else None,
-                 lat=_lattice_params_from(stage.kind, s.L) if tile.n_lat else np.zeros(0))
-            for s in stage.starts]
+    return [_new_run(stage, s, tile) for s in stage.starts]
+
+
+def _new_run(stage: _Stage, start: Start, tile: _Tile) -> _Run:
+    return _Run(start=start, tile=tile, theta=np.zeros(stage.mesh.n_edges),
+                phi=np.zeros(len(stage.mesh.faces)) if tile.C is not None else None,
+                lat=_lattice_params_from(stage.kind, start.L) if tile.n_lat else np.zeros(0))
 
 
 def _explore_run(stage: _Stage, run: _Run, cfg: FitConfig) -> float:
@@ -1138,18 +1177,12 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         while done < len(order) and (best is None or done < quota):
             batch = order[done:max(quota, done + 1)]
             done += len(batch)
-            results = _fit_batch([stages[i] for i in batch], cfg, walls, check=False)
-            clock = time.perf_counter()
-            # checked closest first, until one is valid: those farther cannot win
-            for r in sorted(results, key=lambda r: r.distance):
-                if best is not None and r.distance >= best.distance:
-                    break
-                r.valid = _checked(r.mesh, get_group(r.group), r.V, r.A)
-                if r.valid:
-                    best = r
-            walls["check"] = walls.get("check", 0.0) + time.perf_counter() - clock
+            pick = _pick_boundary if cfg.method == "boundary" else _pick_tutte
+            results, best = pick([stages[i] for i in batch], cfg, walls, best)
             for i, r in zip(batch, results):
-                rows[i] = {"group": r.group, "distance": r.distance, "valid": r.valid,
+                # (JSON has no infinity: None where no simple outline came of a group)
+                dist = float(r.distance) if math.isfinite(r.distance) else None
+                rows[i] = {"group": r.group, "distance": dist, "valid": r.valid,
                            "start_score": stages[i].score_or_none,
                            "start_distance": r.start_distance,
                            "seconds": r.seconds, "global_seconds": stages[i].seconds,
@@ -1167,10 +1200,198 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     table = [rows[i] for i in range(len(stages))]
     if timings is not None:
         timings.update(walls)
+    if best is None and cfg.method == "boundary":   # none: the Tutte refinement
+        return escherize_groups(target, groups, dataclasses.replace(cfg, method="tutte"),
+                                progress, timings)
     if best is None:
         raise RuntimeError("no group gave a valid tile for this target: "
                            + ", ".join(f"{row['group']}" for row in table))
     return best, table
+
+
+def _pick_tutte(stages: list[_Stage], cfg: FitConfig, walls: dict, best):
+    """The Tutte refinement of a batch of groups (:func:`_fit_batch`): their results,
+    checked closest first until one is valid (those farther cannot win); and the best
+    valid result so far."""
+    results = _fit_batch(stages, cfg, walls, check=False)
+    clock = time.perf_counter()
+    for r in sorted(results, key=lambda r: r.distance):
+        if best is not None and r.distance >= best.distance:
+            break
+        r.valid = _checked(r.mesh, get_group(r.group), r.V, r.A)
+        if r.valid:
+            best = r
+    walls["check"] = walls.get("check", 0.0) + time.perf_counter() - clock
+    return results, best
+
+
+@dataclass
+class _Row:
+    """What the table says of a group refined in boundary space."""
+
+    group: str
+    distance: float
+    valid: bool | None
+    start_distance: float
+    seconds: float
+    history: list
+
+
+def _pick_boundary(stages: list[_Stage], cfg: FitConfig, walls: dict, best):
+    """The boundary exploration of a batch of groups (:func:`_boundary_batch`); the
+    closest outlines over all of them made tiles of their own (:func:`_realized`, up to
+    ``cfg.realize`` of them) until one is valid; if none is, the closest refined as a
+    Tutte tile of the regular mesh (:func:`_polish`).  Returns a row per group (the tile
+    made where one was) and the best valid result so far."""
+    per = _boundary_batch(stages, cfg, walls)
+    clock = time.perf_counter()
+    order = sorted(((c.fit.distance, i, k) for i, cs in enumerate(per)
+                    for k, c in enumerate(cs)), key=lambda t: t[0])
+    made, found, failed = {}, False, set()
+    for d, i, k in order[:cfg.realize]:
+        if best is not None and d >= best.distance:
+            break
+        r = _realized(per[i][k], per[i], cfg)
+        if r is None:
+            failed.add(i)
+            continue
+        if i not in made or r.distance < made[i].distance:
+            made[i] = r
+        if r.valid:
+            best, found = r, True
+            break
+    walls["check"] = walls.get("check", 0.0) + time.perf_counter() - clock
+    if not found and order and (best is None or order[0][0] < best.distance):
+        clock = time.perf_counter()
+        _, i, k = order[0]
+        r = _polish(per[i][k], per[i], cfg)
+        r.valid = _checked(r.mesh, get_group(r.group), r.V, r.A)
+        if r.valid and (best is None or r.distance < best.distance):
+            best = r
+        if i not in made or r.valid:
+            made[i] = r
+        walls["finish"] = walls.get("finish", 0.0) + time.perf_counter() - clock
+    rows = []
+    for i, (st, cs) in enumerate(zip(stages, per)):
+        if i in made:
+            rows.append(made[i])
+            continue
+        # valid False: its closest outline made no tile; None: not tried (farther)
+        rows.append(_Row(st.group.name, cs[0].fit.distance if cs else math.inf,
+                         False if i in failed else None,
+                         st.score, sum(c.seconds for c in cs),
+                         _history(st, cs) or [{"steps": 0}]))
+    return rows, best
+
+
+def _realized(c: _Candidate, cands: list, cfg: FitConfig) -> FitResult | None:
+    """The candidate's outline made a tile of its own
+    (:func:`~escherkit.fit.saving.tile_from_outline`: the outline triangulated anew, the
+    weights by the inverse) and checked; None where that fails (an outline too thin to
+    triangulate, or beyond the weight range)."""
+    t0 = time.perf_counter()
+    st, g = c.stage, c.stage.group
+    lat = c.fit.lattice
+    A = lattice_map(st.kind, lat)
+    deformed = g.deformed(A) if len(lat) else g
+    try:
+        mesh, theta, potential, V, report = tile_from_outline(
+            st.mesh, c.fit.outline, g, A, cfg.weight_range, deformed)
+    except (ValueError, ArithmeticError):   # (a degenerate outline: the next candidate)
+        return None
+    loop = (V @ A.T)[mesh.boundary_loop]
+    dist = procrustes_distance(loop, st.target, cfg.n_samples)
+    phi = procrustes_align(loop, st.target, cfg.n_samples)["rotation"]
+    params = np.array(lat if len(lat) else np.zeros(n_lattice_params(g)), dtype=np.float64)
+    seconds = st.seconds + sum(x.seconds for x in cands) + time.perf_counter() - t0
+    return FitResult(g.name, mesh, np.asarray(theta), params, V, phi, dist,
+                     st.starts[c.index].score, bool(report.ok), seconds, cfg,
+                     _history(st, cands),
+                     potential=None if potential is None else np.asarray(potential))
+
+
+def _polish(c: _Candidate, cands: list, cfg: FitConfig) -> FitResult:
+    """The candidate's outline followed by a Tutte tile of the regular mesh
+    (``cfg.fit_steps`` steps, :func:`_follow`) and refined ``cfg.steps`` steps on the
+    procrustes distance as such (:func:`_refine_runs`): a valid tile (every step is one)
+    near the outline; unchecked (``valid`` None)."""
+    t0 = time.perf_counter()
+    st = c.stage
+    s = st.starts[c.index]
+    tile = _Tile(st, cfg)
+    run = _Run(start=Start(c.fit.distance, c.fit.x, s.L, s.tau, s.rotation), tile=tile,
+               theta=np.zeros(st.mesh.n_edges),
+               phi=np.zeros(len(st.mesh.faces)) if tile.C is not None else None,
+               lat=c.fit.lattice.copy() if tile.n_lat else np.zeros(0))
+    _follow(run, cfg.fit_steps, cfg)
+    rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
+        [cfg.lr_lattice] if tile.n_lat else [])
+    run.opt = _Adam(run.params(), rates)
+    _refine_runs(st, [run], cfg.steps, cfg)
+    seconds = sum(x.seconds for x in cands) + time.perf_counter() - t0
+    r = _result(st, [run], cfg, seconds, check=False)
+    r.history = _history(st, cands) + r.history
+    return r
+
+
+def _history(stage: _Stage, cands: list) -> list[dict]:
+    return [{"start": c.index, "start_score": stage.starts[c.index].score,
+             "start_distance": stage.starts[c.index].score, "distance": c.fit.distance,
+             "steps": c.fit.steps, "followed": c.followed} for c in cands]
+
+
+@dataclass(eq=False)
+class _Candidate:
+    """A start of a group refined in boundary space (:func:`_boundary_run`)."""
+
+    stage: _Stage
+    index: int          # of the start in ``stage.starts``
+    fit: object         # its BoundaryFit
+    followed: bool      # the start crossed itself: a Tutte tile followed it first
+    seconds: float
+
+
+def _boundary_run(stage: _Stage, index: int, cfg: FitConfig) -> _Candidate | None:
+    """Start ``index`` of ``stage`` refined in boundary space
+    (:func:`~escherkit.fit.boundary.refine_boundary`); a start that crosses itself is
+    first followed by a Tutte tile (``cfg.fit_steps`` steps, :func:`_follow`), whose
+    outline is simple.  None when no simple outline came of it."""
+    t0 = time.perf_counter()
+    s = stage.starts[index]
+    n_lat = n_lattice_params(stage.group) if cfg.lattice else 0
+    lat = _lattice_params_from(stage.kind, s.L) if n_lat else np.zeros(0)
+    x = s.x
+    followed = not _is_simple(x @ lattice_map(stage.kind, lat).T)
+    if followed:
+        run = _new_run(stage, s, _Tile(stage, cfg))
+        _follow(run, cfg.fit_steps, cfg)
+        x = run.solve(lattice=False)[0].reshape(-1, 2)[stage.space.loop]
+    fit = refine_boundary(stage.space, stage.kind, x, lat, stage.samples,
+                          cfg.boundary_steps, stage.group.area)
+    if fit is None:
+        return None
+    return _Candidate(stage, index, fit, followed, time.perf_counter() - t0)
+
+
+def _boundary_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None
+                    ) -> list[list[_Candidate]]:
+    """Every start of each stage refined in boundary space (on ``cfg.workers``
+    threads); each stage's candidates, closest first."""
+    clock = time.perf_counter()
+    jobs = [(i, k) for i, st in enumerate(stages) for k in range(len(st.starts))]
+    done = _pool_map(lambda j: _boundary_run(stages[j[0]], j[1], cfg), jobs,
+                     cfg.thread_count())
+    per = [[] for _ in stages]
+    for (i, _), c in zip(jobs, done):
+        if c is not None:
+            per[i].append(c)
+    for cs in per:
+        cs.sort(key=lambda c: c.fit.distance)
+    if walls is not None:
+        walls["explore"] = walls.get("explore", 0.0) + time.perf_counter() - clock
+        walls.setdefault("finish", 0.0)
+        walls.setdefault("results", 0.0)
+    return per
 
 
 def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,

@@ -56,7 +56,7 @@ from ..tile.quality import (
     mesh_quality,
     texture_stretch,
 )
-from ..tile.remesh import remesh_tile
+from ..tile.remesh import remesh_outline, remesh_tile
 from .optimize import OptimizeConfig, OptimizeResult, legacy_config, write_run
 from .outline import (
     PICTURE_SUFFIXES,
@@ -255,6 +255,8 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     tile = fit.V @ A.T
     found = None
     ways = ("remesh", "clean") if remesh else ("clean",)
+    if fit.mesh.remeshed:   # the fit's tile is a clean mesh already (tile_from_outline)
+        ways = ()
     for how in ways if clean else ():
         try:
             found = _clean_tile(fit, how, tile, g, deformed, seconds)
@@ -313,6 +315,29 @@ def _clean_tile(fit, how: str, tile: np.ndarray, g: GroupSpec, deformed: GroupSp
     seconds["inverse"] = time.perf_counter() - t1
     V = _embed(emb, theta, potential) @ fit.A.T
     return mesh, theta, potential, V, check_tile(mesh, deformed, V)
+
+
+def tile_from_outline(mesh: TileMesh, outline: np.ndarray, group: GroupSpec | str,
+                      A: np.ndarray, weight_range, deformed: GroupSpec | None = None,
+                      max_vertices: int = 4 * SAVED_FACES) -> tuple:
+    """The valid tile whose outline is ``outline`` (b, 2): the positions of
+    ``mesh.boundary_loop`` under the lattice map ``A`` (a fitted boundary of ``group``'s
+    tileable space, simple).  Returns ``(mesh, theta, potential, V, report)``: the outline
+    triangulated anew (:func:`~escherkit.tile.remesh.remesh_outline`, at least
+    :data:`SAVED_FACES` triangles, at most ``max_vertices`` vertices), its parameters in
+    ``weight_range`` (the inverse), the canonical tile they give (``V @ A.T`` the tile)
+    and its :func:`check_tile` report.  ValueError where the outline cannot be
+    triangulated or no parameters in the range give it.  ``deformed``: the group under
+    ``A`` (default ``group.deformed(A)``)."""
+    g = get_group(group)
+    deformed = g.deformed(A) if deformed is None else deformed
+    new, W = remesh_outline(mesh, outline, deformed, faces=max(len(mesh.faces), SAVED_FACES),
+                            max_vertices=max_vertices)
+    emb = OrbifoldTutte(new, g, weight_range=weight_range)
+    emb.requires_grad_(False)
+    theta, potential = tile_parameters(emb, W @ np.linalg.inv(A).T)
+    V = _embed(emb, theta, potential)
+    return new, theta, potential, V, check_tile(new, deformed, V @ A.T)
 
 
 def _embed(emb, theta, potential) -> np.ndarray:

@@ -27,9 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from kornia.color import rgb_to_grayscale
-from kornia.filters import gaussian_blur2d
-from kornia.geometry.transform import resize
 
 from ..data import target_names, target_path
 from .base import Guidance, GuidanceOutput, check_images
@@ -70,6 +67,8 @@ def mask_from_image(image: torch.Tensor, white: float = 0.9) -> torch.Tensor:
     torch.Tensor
         (1, H, W) float32 with values in {0, 1}.
     """
+    from kornia.color import rgb_to_grayscale   # (kornia costs 0.4 s to import: when used)
+
     grey = rgb_to_grayscale(image) if image.shape[0] == 3 else image
     return (grey < white).to(torch.float32)
 
@@ -396,6 +395,9 @@ class ImageTargetGuidance(Guidance):
         """
         key = (tuple(size), channels, str(device), dtype)
         if key not in self._cache:
+            from kornia.color import rgb_to_grayscale
+            from kornia.geometry.transform import resize
+
             image, mask = self.image[None], self.mask[None]
             if tuple(image.shape[-2:]) != tuple(size):
                 image = resize(image, size, antialias=True).clamp(0, 1)
@@ -420,6 +422,8 @@ class ImageTargetGuidance(Guidance):
             x = torch.nn.functional.avg_pool2d(x, f, ceil_mode=True)
             s = s / f
         k = 2 * math.ceil(3 * s) + 1
+        from kornia.filters import gaussian_blur2d
+
         return gaussian_blur2d(x, (k, k), (s, s), border_type="constant")
 
     def silhouette_loss(self, alpha: torch.Tensor, mask: torch.Tensor) -> dict:

@@ -33,12 +33,13 @@ import math
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+import shapely
 
 from ..groups import GroupSpec, get_group
 from .bounds import as_numpy, signed_areas
 from .mesh import TileMesh, mesh_from_arrays, shape_lines
 
-__all__ = ["remesh_tile"]
+__all__ = ["remesh_outline", "remesh_tile"]
 
 #: A bad triangle whose shortest edge joins two outline vertices that are not neighbours
 #: (it spans a sharp corner or a narrow neck) is refined only while its circumradius is
@@ -249,8 +250,14 @@ def _ear_clip(T: _Triangulation, loop: list):
 
 
 def _circumcentre(P, tri):
+    """The triangle's circumcentre; for three points on a line (no circle) the midpoint
+    of its longest edge."""
     (ax, ay), (bx, by), (cx, cy) = (P[v] for v in tri)
     d = 2 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
+    if d == 0.0:
+        pts = [np.asarray(P[v], dtype=np.float64) for v in tri]
+        i = max(range(3), key=lambda k: math.dist(pts[k], pts[(k + 1) % 3]))
+        return 0.5 * (pts[i] + pts[(i + 1) % 3])
     a2, b2, c2 = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
     ux = (a2 * (by - cy) + b2 * (cy - ay) + c2 * (ay - by)) / d
     uy = (a2 * (cx - bx) + b2 * (ax - cx) + c2 * (bx - ax)) / d
@@ -307,16 +314,16 @@ class _Refinement:
     the triangulation ``T``, the boundary by sides, and each vertex's rest position
     (None for interior vertices, placed at the end)."""
 
-    def __init__(self, mesh: TileMesh, V: np.ndarray, group: GroupSpec, min_angle: float,
+    def __init__(self, mesh: TileMesh, P: np.ndarray, group: GroupSpec, min_angle: float,
                  faces: int, floor: float):
+        """``P`` (b, 2): the outline, the positions of ``mesh.boundary_loop``."""
         self.floor = floor
         loop = [int(v) for v in mesh.boundary_loop]
         lines = shape_lines(mesh, get_group(mesh.group))
-        self.T = T = _Triangulation(V[loop], [lines[v] for v in loop],
-                                    float(np.ptp(V, axis=0).max()))
+        self.T = T = _Triangulation(P, [lines[v] for v in loop], float(np.ptp(P, axis=0).max()))
         self.rest = [tuple(mesh.vertices[v]) for v in loop]
         self.sides = _Sides(mesh, group, {v: k for k, v in enumerate(loop)})
-        area = float(signed_areas(V, mesh.faces).sum())
+        area = _polygon_area(P)
         self.h = math.sqrt(4 * area / (math.sqrt(3) * max(faces, 1)))  # equilateral side
         self.big = 1.5 * math.sqrt(3) / 4 * self.h ** 2
         self.B = 1.0 / (2.0 * math.sin(math.radians(min_angle)))
@@ -462,10 +469,41 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
     if np.any(signed_areas(V, mesh.faces) <= 0):
         raise ValueError("V: expected a valid tile (every triangle counter-clockwise), got "
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded")
+    return _remesh(mesh, V[mesh.boundary_loop], group, min_angle, faces, max_vertices)
+
+
+def remesh_outline(mesh: TileMesh, P, group: GroupSpec | str | None = None,
+                   min_angle: float = 28.0, faces: int | None = None,
+                   max_vertices: int = 20000):
+    """:func:`remesh_tile` from the outline alone: ``P`` (b, 2) the positions of
+    ``mesh.boundary_loop``, a simple counter-clockwise polygon that meets the group's
+    boundary conditions (a fitted boundary, :mod:`escherkit.fit.boundary`).  Returns
+    ``(new mesh, W)``.  ValueError for an outline that is not simple and counter-clockwise,
+    or a new mesh that folds at rest."""
+    group = get_group(mesh.group if group is None else group)
+    P = as_numpy(P)
+    b = len(mesh.boundary_loop)
+    if P.shape != (b, 2):
+        raise ValueError(f"P: expected ({b}, 2) outline positions for the mesh's boundary "
+                         f"loop, got {P.shape}")
+    if not np.all(np.isfinite(P)) or _polygon_area(P) <= 0 or not shapely.is_simple(
+            shapely.linearrings(P)):
+        raise ValueError("P: expected a simple counter-clockwise outline, got one that "
+                         "crosses itself, runs clockwise or is not finite")
+    return _remesh(mesh, P, group, min_angle, faces, max_vertices)
+
+
+def _polygon_area(P: np.ndarray) -> float:
+    """Signed area of the closed polygon P (b, 2) (positive counter-clockwise)."""
+    x, y = P[:, 0], P[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _remesh(mesh, P, group, min_angle, faces, max_vertices):
     if not 0 < min_angle <= 30:
         raise ValueError(f"min_angle: expected degrees in (0, 30], got {min_angle!r}")
     for k, floor in enumerate(BOUNDARY_FLOORS):
-        work = _Refinement(mesh, V, group, min_angle,
+        work = _Refinement(mesh, P, group, min_angle,
                            len(mesh.faces) if faces is None else int(faces), floor)
         work.run(max_vertices)
         try:
