@@ -287,10 +287,9 @@ def procrustes_value_grad(P: np.ndarray, w: np.ndarray, n: int, phase: float):
     gu = -dc2 / (A * B) + (2.0 * c2 / (A * A * B)) * uc
     # u_i = P_a + f_i seg_a, f_i = (s_i - cum_a) / len_a, s_i = rel_i L (mod L)
     nxt = (idx + 1) % b
-    gP = np.empty_like(P)
-    for c in range(2):
-        gP[:, c] = (np.bincount(idx, (1.0 - f) * gu[:, c], minlength=b)
-                    + np.bincount(nxt, f * gu[:, c], minlength=b))
+    gP = np.zeros_like(P)
+    np.add.at(gP, idx, (1.0 - f)[:, None] * gu)
+    np.add.at(gP, nxt, f[:, None] * gu)
     gf = (gu * seg[idx]).sum(1) / length[idx]
     g_len = np.bincount(idx, weights=-gf * f, minlength=b)
     g_cum = np.bincount(idx, weights=-gf, minlength=b)       # cum_a = sum_{j<a} len_j
