@@ -9,13 +9,14 @@ with no linear system to solve: a step costs a resampling of ``b`` points and a 
 costs a sparse factorisation.
 
 A boundary is a tile only while it is simple (and no longer than
-:data:`~escherkit.tile.bounds.MAX_EXTENT_RATIO` times its size under its lattice map): any simple outline that meets the boundary
-conditions is the outline of a valid tile (of some mesh: paper, Theorem 1; the saved tile
-is that mesh, :func:`~escherkit.tile.remesh.remesh_outline`, and its weights the inverse,
-:func:`~escherkit.tile.inverse.tile_parameters`).  So the refinement starts from a
-simple outline and never leaves the simple ones: every trial step whose outline crosses
-itself is refused (the line search halves it), and a barrier keeps the outline's
-non-neighbouring parts apart before they touch,
+:data:`~escherkit.tile.bounds.MAX_EXTENT_RATIO` times its size under its lattice map): any
+simple outline that meets the boundary conditions is the outline of a valid tile (of some
+mesh: paper, Theorem 1; the saved tile is that mesh,
+:func:`~escherkit.tile.remesh.remesh_outline`, and its weights the inverse,
+:func:`~escherkit.tile.inverse.tile_parameters`).  So the refinement starts from a simple
+outline and never leaves the simple ones: every trial step whose outline crosses itself is
+refused (the line search halves it), and a barrier keeps the outline's non-neighbouring
+parts apart before they touch,
 
     E(z, p) = D(P) + mu sum_{i, j} phi(d_ij / h) + nu mean_j (l_j / mean(l) - s_j)^2,
 
@@ -27,9 +28,9 @@ over the distances ``d_ij`` of each vertex ``i`` to each edge ``j`` not within
 (the barrier of incremental potential contact, Li et al. 2020: zero beyond ``h``, smooth,
 infinite at contact); the last term (weight ``nu`` :data:`SPACING_WEIGHT`) keeps each
 edge's share ``l_j / mean(l)`` of the outline near its share ``s_j`` at rest, where the
-distance alone leaves the vertices free to crowd.  The minimiser is L-BFGS with a backtracking line search; the
-sub-sample phase of the outline against the target is found again every
-:data:`PHASE_EVERY` steps (the memory then starts anew: the objective moved).
+distance alone leaves the vertices free to crowd.  The minimiser is L-BFGS with a
+backtracking line search; the sub-sample phase of the outline against the target is
+found again every :data:`PHASE_EVERY` steps (the memory then starts anew: the objective moved).
 """
 
 from __future__ import annotations

@@ -138,17 +138,17 @@ class FitConfig:
     fitted with theta (rate ``lr_potential``), not only the symmetric weights.
     ``workers``: threads for the groups' global starts and the runs (0: one per core);
     any count gives the same result.
-    ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in the space of tileable
-    boundaries, kept simple, ``boundary_steps`` L-BFGS steps, :mod:`escherkit.fit.boundary`;
-    a start that crosses itself is first followed by a Tutte tile, ``fit_steps`` steps;
-    then up to ``realize`` of the closest outlines, over all the groups explored, are made
-    tiles of their own, the outline triangulated anew and the weights found by the
-    inverse, until one is valid; if none is, the closest is followed by a Tutte tile of the
-    regular mesh and refined ``steps`` steps as such); "tutte": every step a Tutte tile
-    of the regular mesh (``fit_steps``, ``explore_steps``, ``steps``, ``finish``).  On
-    the 12 held-out outlines "boundary" is closer on 8 (worm 0.0197 against 0.0484) but
-    farther on 3 (otter 0.155 against 0.087) and its median is 0.0162 against 0.0117,
-    so it is not the default.
+    ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in
+    the space of tileable boundaries, kept simple, ``boundary_steps`` L-BFGS steps,
+    :mod:`escherkit.fit.boundary`; a start that crosses itself is first followed by a Tutte
+    tile, ``fit_steps`` steps; then up to ``realize`` of the closest outlines, over all the
+    groups explored, are made tiles of their own, the outline triangulated anew and the
+    weights found by the inverse, until one is valid; if none is, the closest is followed by
+    a Tutte tile of the regular mesh and refined ``steps`` steps as such); "tutte": every
+    step a Tutte tile of the regular mesh (``fit_steps``, ``explore_steps``, ``steps``,
+    ``finish``).  On the 12 held-out outlines "boundary" is closer on 8 (worm 0.0197 against
+    0.0484) but farther on 3 (otter 0.155 against 0.087) and its median is 0.0162 against
+    0.0117, so it is not the default.
     """
 
     boundary_vertices: int = 64

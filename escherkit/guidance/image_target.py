@@ -67,7 +67,7 @@ def mask_from_image(image: torch.Tensor, white: float = 0.9) -> torch.Tensor:
     torch.Tensor
         (1, H, W) float32 with values in {0, 1}.
     """
-    from kornia.color import rgb_to_grayscale   # (kornia costs 0.4 s to import: when used)
+    from kornia.color import rgb_to_grayscale  # (kornia costs 0.4 s to import: when used)
 
     grey = rgb_to_grayscale(image) if image.shape[0] == 3 else image
     return (grey < white).to(torch.float32)
