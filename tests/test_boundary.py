@@ -145,3 +145,21 @@ def test_without_a_simple_candidate_the_fit_falls_back_to_the_tutte_refinement(m
     assert r.valid and all("followed" not in h for h in r.history)
     with pytest.raises(ValueError, match="method"):
         E.FitConfig(method="newton")
+
+
+def test_a_group_with_no_simple_outline_is_a_json_row_without_infinities(monkeypatch):
+    import json
+
+    target = simplify_outline(load_outline("bird"), 60)
+    real = E.refine_boundary
+
+    def none_for_632(space, kind, *args, **kw):
+        return None if kind == "none" else real(space, kind, *args, **kw)
+
+    monkeypatch.setattr(E, "refine_boundary", none_for_632)   # 632's lattice is rigid
+    cfg = E.FitConfig(**{**CFG, "starts": 1, "refine_groups": 0})
+    best, table = E.escherize_groups(target, ["2222", "632"], cfg)
+    row = {r["group"]: r for r in table}["632"]
+    assert row["refined"] and row["distance"] is None and row["valid"] is None
+    assert best.group == "2222" and best.valid
+    json.dumps(table, allow_nan=False)   # (other programs read result.json)

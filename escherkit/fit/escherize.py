@@ -1232,7 +1232,7 @@ class _Row:
     group: str
     distance: float
     valid: bool | None
-    start_distance: float
+    start_distance: float | None
     seconds: float
     history: list
 
@@ -1279,7 +1279,7 @@ def _pick_boundary(stages: list[_Stage], cfg: FitConfig, walls: dict, best):
         # valid False: its closest outline made no tile; None: not tried (farther)
         rows.append(_Row(st.group.name, cs[0].fit.distance if cs else math.inf,
                          False if i in failed else None,
-                         st.score, sum(c.seconds for c in cs),
+                         st.score_or_none, sum(c.seconds for c in cs),
                          _history(st, cs) or [{"steps": 0}]))
     return rows, best
 
