@@ -41,6 +41,7 @@ from .groups import (
     n_lattice_params,
 )
 from .pictures.tiling import colour_copies, plot_tile, plot_tiling, tiling_image
+from .studio.editor import TileEditor
 from .tile.checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
 from .tile.embedding import (
     OrbifoldTutte,
@@ -55,13 +56,7 @@ _moved.install(__name__)
 
 
 def __getattr__(name):
-    """``ek.TileEditor`` (imported when first asked for: the widget libraries cost a
-    quarter of a second); ``ek.checks``, ``ek.embedding``, ...: the old flat modules, for
-    one release (warns)."""
-    if name == "TileEditor":
-        from .studio.editor import TileEditor
-
-        return TileEditor
+    """``ek.checks``, ``ek.embedding``, ...: the old flat modules, for one release (warns)."""
     if name in _moved.MOVED:
         import importlib
 

@@ -89,6 +89,8 @@ def lattice_gradient(kind: str, A: np.ndarray, gA: np.ndarray, n: int) -> np.nda
 
 
 def _is_simple(P: np.ndarray) -> bool:
+    """Whether the closed polygon P (b, 2) has no self-intersection (a tile can only
+    follow a simple boundary; simplicity is kept by every linear map)."""
     return bool(shapely.is_simple(shapely.linearrings(P)))
 
 

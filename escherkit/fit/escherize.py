@@ -91,7 +91,7 @@ from ..tile.embedding import (
     weight_range_bounds,
 )
 from ..tile.mesh import TileMesh, _shape_corners, make_mesh
-from .boundary import lattice_gradient, lattice_map, refine_boundary
+from .boundary import _is_simple, lattice_gradient, lattice_map, refine_boundary
 from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
 from .outline import (
     _shift_scores,
@@ -396,23 +396,13 @@ def _linear_part(kind: str, q: np.ndarray, R: np.ndarray | None) -> np.ndarray:
     return np.array([[q[0], -q[1]], [q[1], q[0]]])
 
 
-def _lattice_np(kind: str, p: np.ndarray) -> np.ndarray:
-    return lattice_map(kind, p)
-
-
 def _start_distance(kind: str, x: np.ndarray, L: np.ndarray, tw: np.ndarray) -> float:
     """Procrustes distance of the start x (b,2), deformed by its lattice map, to the
     target ``tw`` (n,2) (resampled, centred)."""
 
-    A = _lattice_np(kind, _lattice_params_from(kind, L))
+    A = lattice_map(kind, _lattice_params_from(kind, L))
     u = resample_closed(x @ A.T, len(tw))
     return float(_shift_scores(u - u.mean(0), tw).min())
-
-
-def _is_simple(x: np.ndarray) -> bool:
-    """Whether the closed polygon x (b,2) has no self-intersection (a tile can only
-    follow a simple boundary; simplicity is kept by every linear map)."""
-    return bool(shapely.is_simple(shapely.linearrings(x)))
 
 
 def _are_simple(x: np.ndarray) -> np.ndarray:
@@ -920,7 +910,7 @@ class _Tile:
     def lattice(self, lat):
         if lat is None or not self.n_lat:
             return np.eye(2)
-        return _lattice_np(self.kind, lat)
+        return lattice_map(self.kind, lat)
 
     def solve(self, theta, phi):
         w, cache = self.weights(theta, phi)
@@ -951,9 +941,8 @@ class _Tile:
         gx[self.loop] = gP @ A
         gw = factors.gradient(x, gx.ravel())
         g_theta, g_phi = self.weights_vjp(gw, cache)
-        g_lat = lattice_gradient(self.kind, A, gP.T @ Vl, self.n_lat if lat is not None else 0)
-        if lat is None:
-            g_lat = np.zeros(self.n_lat)
+        g_lat = (lattice_gradient(self.kind, A, gP.T @ Vl, self.n_lat) if lat is not None
+                 else np.zeros(self.n_lat))
         return value, g_theta, g_phi, g_lat
 
 
@@ -1056,12 +1045,16 @@ def _explore_run(stage: _Stage, run: _Run, cfg: FitConfig) -> float:
     (each run is independent of the others: runs go to threads, :func:`_pool_map`)."""
     t0 = time.perf_counter()
     _follow(run, cfg.fit_steps, cfg)
-    tile = run.tile
-    rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
-        [cfg.lr_lattice] if tile.n_lat else [])
-    run.opt = _Adam(run.params(), rates)
+    run.opt = _procrustes_adam(run, cfg)
     _refine_runs(stage, [run], min(cfg.explore_steps, cfg.steps), cfg)
     return time.perf_counter() - t0
+
+
+def _procrustes_adam(run: _Run, cfg: FitConfig) -> _Adam:
+    """Adam of the procrustes stage on the run's theta, potential and lattice."""
+    rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
+        [cfg.lr_lattice] if run.tile.n_lat else [])
+    return _Adam(run.params(), rates)
 
 
 def _pool_map(fn, items: list, workers: int) -> list:
@@ -1318,15 +1311,11 @@ def _polish(c: _Candidate, cands: list, cfg: FitConfig) -> FitResult:
     t0 = time.perf_counter()
     st = c.stage
     s = st.starts[c.index]
-    tile = _Tile(st, cfg)
-    run = _Run(start=Start(c.fit.distance, c.fit.x, s.L, s.tau, s.rotation), tile=tile,
-               theta=np.zeros(st.mesh.n_edges),
-               phi=np.zeros(len(st.mesh.faces)) if tile.C is not None else None,
-               lat=c.fit.lattice.copy() if tile.n_lat else np.zeros(0))
+    run = _new_run(st, Start(c.fit.distance, c.fit.x, s.L, s.tau, s.rotation), _Tile(st, cfg))
+    if run.tile.n_lat:
+        run.lat = c.fit.lattice.copy()   # (the refined lattice, not the start's)
     _follow(run, cfg.fit_steps, cfg)
-    rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
-        [cfg.lr_lattice] if tile.n_lat else [])
-    run.opt = _Adam(run.params(), rates)
+    run.opt = _procrustes_adam(run, cfg)
     _refine_runs(st, [run], cfg.steps, cfg)
     seconds = sum(x.seconds for x in cands) + time.perf_counter() - t0
     r = _result(st, [run], cfg, seconds, check=False)
