@@ -65,14 +65,16 @@ from escherkit.fit.outline import (
     resample_closed,
 )
 from escherkit.fit.saving import save_fit
+from escherkit.fit.workers import MODES as PARALLEL_MODES
+from escherkit.fit.workers import parallel_mode
 from escherkit.groups import get_group
 from escherkit.guidance.image_target import load_picture
 
 HELDOUT = Path(__file__).resolve().parent / "heldout"
 ROOT = Path(__file__).resolve().parent.parent
 #: the commit whose escherize is the "previous method" by default: the last before the
-#: third round of issue 20's speed work (threads, ...); 2a23244 was the second round's
-PREVIOUS = "5a33407"
+#: fourth round of issue 20's speed work (worker processes, ...); 5a33407 was the third's
+PREVIOUS = "abb6a90"
 
 
 def heldout_targets(folder=HELDOUT) -> dict:
@@ -162,6 +164,8 @@ def _arguments(argv):
     ap.add_argument("--steps", type=int, default=None, help="refinement steps per group")
     ap.add_argument("--method", default="tutte", choices=METHODS,
                     help="the refinement (FitConfig.method)")
+    ap.add_argument("--parallel", default="auto", choices=PARALLEL_MODES,
+                    help="worker processes or threads (FitConfig.parallel)")
     ap.add_argument("--workers", type=int, default=0,
                     help="threads of the fit (0: one per core; 1: the serial fit)")
     ap.add_argument("--quick", action="store_true", help="2 targets, 2 groups, few steps")
@@ -190,10 +194,10 @@ def _save_row(best, table, path, picture, outline, out: Path) -> dict:
 
 def _fit_row(name, path, P, picture, groups, cfg, previous, prev_cfg, args) -> dict:
     """One target: ours (and the references) fitted, the row of numbers."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     walls = {}
     best, table = escherize_groups(P, groups, cfg, timings=walls)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     loop = best.tile[best.mesh.boundary_loop]
     row = {"target": name, "points": len(P), "group": best.group,
            "distance": best.distance, "valid": bool(best.valid), "wall_s": wall,
@@ -243,8 +247,19 @@ def _header(previous: bool, save: bool) -> str:
 
 
 def cfg_threads(args) -> int:
-    """The threads the fit runs on (``--workers``, 0: one per core)."""
+    """The workers the fit runs on (``--workers``, 0: one per core)."""
     return FitConfig(workers=args.workers).thread_count()
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its ended children (the fit's worker
+    processes, counted once the pool has stopped them)."""
+    try:
+        import resource
+    except ImportError:   # (not POSIX: no children's times)
+        return time.process_time()
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
 
 
 def _summary(rows: list, meshing: float, args, commit: str | None):
@@ -259,7 +274,8 @@ def _summary(rows: list, meshing: float, args, commit: str | None):
         keys = sorted({k for r in rows for k in r["save_parts"]})
         parts = ", saving " + f"{med(r['save_s'] for r in rows):.2f} (" + ", ".join(
             f"{k} {med(r['save_parts'].get(k, 0.0) for r in rows):.2f}" for k in keys) + ")"
-    print(f"breakdown (median wall s per target, {cfg_threads(args)} threads): meshing "
+    print(f"breakdown (median wall s per target, {cfg_threads(args)} workers, "
+          f"{parallel_mode(args.parallel, cfg_threads(args))}): meshing "
           f"{meshing:.2f} (once per process), global stage "
           f"{med(r['global_s'] for r in rows):.2f}, refinement "
           f"{med(r['refine_s'] for r in rows):.2f} (exploration "
@@ -297,7 +313,8 @@ def main(argv=None) -> list[dict]:
         kw = {"steps": 5, "explore_steps": 2, "fit_steps": 5, "offsets": 4, "starts": 1}
     if args.steps is not None:
         kw["steps"] = args.steps
-    cfg = FitConfig(**kw, workers=args.workers, method=args.method)
+    cfg = FitConfig(**kw, workers=args.workers, parallel=args.parallel,
+                    method=args.method)
     previous = None if (args.no_previous or args.no_baseline) else previous_method(
         args.previous)
     prev_cfg = previous[0].FitConfig(**kw) if previous is not None else None

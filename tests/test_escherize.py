@@ -426,12 +426,16 @@ def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
     assert run.lat[0] == kept
 
 
-def test_threads_give_the_same_fit_as_one_thread_from_cold_caches():
+def test_processes_and_threads_give_the_same_fit_as_one_worker_from_cold_caches():
     # a fresh process: the meshes, systems and their orderings are made while the
-    # threads start (a shared system's ordering was once chosen by two threads at once)
+    # workers start (a shared system's ordering was once chosen by two threads at once);
+    # forked worker processes make their own, the parent its own for the groups explored
     import subprocess
     import sys
 
+    modes = [(2, "threads"), (1, "threads")]
+    if sys.platform.startswith("linux"):
+        modes = [(2, "processes"), (3, "processes")] + modes
     code = (
         "import json, numpy as np\n"
         "from escherkit.fit.escherize import FitConfig, escherize_groups\n"
@@ -439,17 +443,20 @@ def test_threads_give_the_same_fit_as_one_thread_from_cold_caches():
         "t = simplify_outline(load_outline('bird'), 60)\n"
         f"kw = {{**{TINY!r}, 'starts': 2}}\n"
         "out = {}\n"
-        "for w in (2, 1):\n"
+        f"for w, mode in {modes!r}:\n"
         "    walls = {}\n"
         "    best, table = escherize_groups(t, ['o', '2222', '632', 'xx'],\n"
-        "        FitConfig(**kw, workers=w, refine_groups=3, finish=2), timings=walls)\n"
-        "    out[w] = [best.group, best.distance, best.theta.tolist(),\n"
-        "              [r['distance'] for r in table], sorted(walls)]\n"
+        "        FitConfig(**kw, workers=w, parallel=mode, refine_groups=3, finish=2),\n"
+        "        timings=walls)\n"
+        "    out[f'{w} {mode}'] = [best.group, best.distance, best.theta.tolist(),\n"
+        "        best.lattice_params.tolist(), [r['distance'] for r in table], sorted(walls)]\n"
         "print(json.dumps(out))\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     out = json.loads(res.stdout)
-    assert out["2"][:4] == out["1"][:4]       # bit for bit
-    assert out["1"][4] == ["check", "explore", "finish", "global", "results"]
+    one = out["1 threads"]
+    for key in out:
+        assert out[key][:5] == one[:5], key         # bit for bit
+    assert one[5] == ["check", "explore", "finish", "global", "results"]
     with pytest.raises(ValueError, match="workers"):
         FitConfig(workers=-1)

@@ -105,6 +105,8 @@ from .outline import (
     target_samples,
 )
 from .saving import is_picture, save_fit, tile_from_outline
+from .workers import MODES as PARALLEL_MODES
+from .workers import parallel_mode, worker_pool
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "global_starts", "is_picture", "save_fit", "shape_groups"]
@@ -136,8 +138,10 @@ class FitConfig:
     sub-sample phases of the start scores (1: whole-sample shifts).
     ``potential``: for the translation groups (balanced Laplacian) the face potential is
     fitted with theta (rate ``lr_potential``), not only the symmetric weights.
-    ``workers``: threads for the groups' global starts and the runs (0: one per core);
-    any count gives the same result.
+    ``workers``: workers for the groups' global starts and the runs (0: one per core);
+    ``parallel``: what they are, "auto" (forked processes on Linux, else threads),
+    "processes" or "threads" (:mod:`escherkit.fit.workers`).  Any count and either kind
+    give the same result.
     ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in
     the space of tileable boundaries, kept simple, ``boundary_steps`` L-BFGS steps,
     :mod:`escherkit.fit.boundary`; a start that crosses itself is first followed by a Tutte
@@ -175,6 +179,7 @@ class FitConfig:
     lattice: bool = True
     seed: int = 0
     workers: int = 0
+    parallel: str = "auto"
     method: str = "tutte"
     boundary_steps: int = 60
     realize: int = 2
@@ -197,6 +202,9 @@ class FitConfig:
             check_bool(name, getattr(self, name))
         check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
         self.weight_range = check_weight_range(self.weight_range)
+        if self.parallel not in PARALLEL_MODES:
+            raise ValueError(f"parallel: expected one of "
+                             f"{', '.join(map(repr, PARALLEL_MODES))}, got {self.parallel!r}")
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
                              f"{self.method!r}")
@@ -212,7 +220,7 @@ class FitConfig:
         return max(3, round(self.boundary_vertices / k) + 1)
 
     def thread_count(self) -> int:
-        """Threads of :func:`escherize_groups`: ``workers``, or with 0 one per core of
+        """Workers of :func:`escherize_groups`: ``workers``, or with 0 one per core of
         this process (the result is the same for any count)."""
         if self.workers:
             return self.workers
@@ -805,12 +813,27 @@ class _Stage:
 
     group: GroupSpec
     target: np.ndarray
-    mesh: TileMesh
-    space: BoundarySpace
+    resolution: int               # of the group's mesh (:func:`_setup`)
     kind: str
     starts: list[Start]
     seconds: float
     samples: np.ndarray = None    # the target's procrustes samples (n_samples, centred)
+
+    @property
+    def mesh(self) -> TileMesh:
+        return _setup(self.group.name, self.resolution)[0]
+
+    @property
+    def space(self) -> BoundarySpace:
+        return _setup(self.group.name, self.resolution)[1]
+
+    def __getstate__(self):    # (to a worker process: the group by its name; the mesh
+        state = dict(self.__dict__)   # and space are made there once, by _setup)
+        state["group"] = self.group.name
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state, group=get_group(state["group"]))
 
     @property
     def score(self) -> float:
@@ -828,7 +851,8 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
     if g.is_rigid:
         raise ValueError(f"group {g.name} has only mirrors: its tile cannot change shape; "
                          f"expected one of {', '.join(shape_groups())}")
-    mesh, space = _setup(g.name, cfg.resolution_for(g))
+    resolution = cfg.resolution_for(g)
+    space = _setup(g.name, resolution)[1]
     kind = lattice_kind(g) if cfg.lattice else "none"
     sampling = sampling or _target_sampling(target)
     starts = global_starts(space, kind, target, offsets=cfg.offsets,
@@ -838,7 +862,7 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
                            sub=cfg.start_phases)
     samples = sampling[1] if cfg.n_samples == len(sampling[1]) else target_samples(
         target, cfg.n_samples)
-    return _Stage(g, target, mesh, space, kind, starts, time.perf_counter() - t0, samples)
+    return _Stage(g, target, resolution, kind, starts, time.perf_counter() - t0, samples)
 
 
 class _Adam:
@@ -1050,6 +1074,52 @@ def _explore_run(stage: _Stage, run: _Run, cfg: FitConfig) -> float:
     return time.perf_counter() - t0
 
 
+def _run_state(run: _Run) -> dict:
+    """What a run has come to (its parameters, its optimiser's moments, its phase, loss
+    and step count): all a run needs to go on elsewhere (:func:`_restored`)."""
+    opt = run.opt
+    return {"theta": run.theta, "phi": run.phi, "lat": run.lat, "shift": run.shift,
+            "loss": run.loss, "steps": run.steps,
+            "adam": None if opt is None else (opt.m, opt.v, opt.t, opt.rates, opt.base)}
+
+
+def _restored(stage: _Stage, index: int, state: dict, tile: _Tile) -> _Run:
+    """The run of start ``index`` of ``stage`` as :func:`_run_state` left it, on ``tile``
+    (the tile of this process)."""
+    run = _Run(start=stage.starts[index], tile=tile, theta=state["theta"], phi=state["phi"],
+               lat=state["lat"], shift=state["shift"], loss=state["loss"],
+               steps=state["steps"])
+    if state["adam"] is not None:
+        run.opt = _Adam(run.params(), [])
+        run.opt.m, run.opt.v, run.opt.t, run.opt.rates, run.opt.base = state["adam"]
+    return run
+
+
+def _stage_job(job) -> _Stage:
+    """A group's global start (a job of :func:`escherize_groups`'s worker pool)."""
+    target, name, cfg, sampling = job
+    return _global_stage(target, name, cfg, sampling)
+
+
+def _explore_job(job) -> tuple[dict, float]:
+    """Start ``index`` of a stage explored (:func:`_explore_run`): the run's state and
+    its seconds (a job of the worker pool)."""
+    stage, index, cfg = job
+    run = _new_run(stage, stage.starts[index], _Tile(stage, cfg))
+    seconds = _explore_run(stage, run, cfg)
+    return _run_state(run), seconds
+
+
+def _finish_job(job) -> tuple[dict, float]:
+    """An explored run refined ``steps`` more steps: its state and seconds (a job of the
+    worker pool)."""
+    stage, index, state, steps, cfg = job
+    t0 = time.perf_counter()
+    run = _restored(stage, index, state, _Tile(stage, cfg))
+    _refine_runs(stage, [run], steps, cfg)
+    return _run_state(run), time.perf_counter() - t0
+
+
 def _procrustes_adam(run: _Run, cfg: FitConfig) -> _Adam:
     """Adam of the procrustes stage on the run's theta, potential and lattice."""
     rates = [cfg.lr] + ([cfg.lr_potential] if run.phi is not None else []) + (
@@ -1154,13 +1224,16 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     if not groups:
         raise ValueError("groups: expected at least one group name, got none")
     target = as_outline(target, "target")
-    with single_thread():
+    workers = cfg.thread_count()
+    with single_thread(), worker_pool(workers, cfg.parallel) as pmap:
         sampling = _target_sampling(target)
-        for name in groups:   # the meshes and systems made once, before the threads
-            _setup(get_group(name).name, cfg.resolution_for(name))
+        if parallel_mode(cfg.parallel, workers) == "threads":
+            for name in groups:   # the meshes and systems made once, before the threads
+                _setup(get_group(name).name, cfg.resolution_for(name))
         clock = time.perf_counter()
-        stages = _pool_map(lambda name: _global_stage(target, name, cfg, sampling), groups,
-                           cfg.thread_count())
+        stages = _longest_first(pmap, _stage_job, [(target, name, cfg, sampling)
+                                                   for name in groups], [
+            _cost_rank(name) for name in groups])
         walls = {"global": time.perf_counter() - clock}
         order = sorted(range(len(stages)), key=lambda i: stages[i].score)
         quota = cfg.refine_groups or len(stages)
@@ -1170,8 +1243,11 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         while done < len(order) and (best is None or done < quota):
             batch = order[done:max(quota, done + 1)]
             done += len(batch)
-            pick = _pick_boundary if cfg.method == "boundary" else _pick_tutte
-            results, best = pick([stages[i] for i in batch], cfg, walls, best)
+            if cfg.method == "boundary":
+                results, best = _pick_boundary([stages[i] for i in batch], cfg, walls, best)
+            else:
+                results, best = _pick_tutte([stages[i] for i in batch], cfg, walls, best,
+                                            pmap)
             for i, r in zip(batch, results):
                 # (JSON has no infinity: None where no simple outline came of a group)
                 dist = float(r.distance) if math.isfinite(r.distance) else None
@@ -1202,11 +1278,11 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     return best, table
 
 
-def _pick_tutte(stages: list[_Stage], cfg: FitConfig, walls: dict, best):
-    """The Tutte refinement of a batch of groups (:func:`_fit_batch`): their results,
-    checked closest first until one is valid (those farther cannot win); and the best
-    valid result so far."""
-    results = _fit_batch(stages, cfg, walls, check=False)
+def _pick_tutte(stages: list[_Stage], cfg: FitConfig, walls: dict, best, pmap=None):
+    """The Tutte refinement of a batch of groups (:func:`_fit_batch`, its runs on
+    ``pmap``): their results, checked closest first until one is valid (those farther
+    cannot win); and the best valid result so far."""
+    results = _fit_batch(stages, cfg, walls, check=False, pmap=pmap)
     clock = time.perf_counter()
     for r in sorted(results, key=lambda r: r.distance):
         if best is not None and r.distance >= best.distance:
@@ -1384,12 +1460,16 @@ def _boundary_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = N
 
 
 def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,
-               check: bool = True) -> list[FitResult]:
+               check: bool = True, pmap=None) -> list[FitResult]:
     """Every start of each stage explored; of all their runs the ``cfg.finish`` closest
     (0: the best of each stage) refined to the end; the best run of each stage as a
-    result, checked when ``check``.  The runs go to ``cfg.workers`` threads
-    (:func:`_pool_map`).  ``walls``: the wall seconds of the exploration, the finish and
-    the results are added to it."""
+    result, checked when ``check``.  The runs are jobs of ``pmap``
+    (:func:`~escherkit.fit.workers.worker_pool`; None: a pool of ``cfg.workers`` made
+    here), the results are made on threads.  ``walls``: the wall seconds of the
+    exploration, the finish and the results are added to it."""
+    if pmap is None:
+        with worker_pool(cfg.thread_count(), cfg.parallel) as pmap:
+            return _fit_batch(stages, cfg, walls, check, pmap)
     walls = {} if walls is None else walls
     clock = [time.perf_counter()]
 
@@ -1398,12 +1478,15 @@ def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,
         walls[key] = walls.get(key, 0.0) + now - clock[0]
         clock[0] = now
 
-    workers = cfg.thread_count()
-    explored = [_new_runs(st, cfg) for st in stages]
-    jobs = [(i, run) for i, runs in enumerate(explored) for run in runs]
-    took = _pool_map(lambda job: _explore_run(stages[job[0]], job[1], cfg), jobs, workers)
+    jobs = [(i, k) for i, st in enumerate(stages) for k in range(len(st.starts))]
+    wait = _longest_first(pmap, _explore_job, [(stages[i], k, cfg) for i, k in jobs],
+                          [_cost_rank(stages[i].group.name) for i, _ in jobs], wait=False)
+    tiles = [_Tile(st, cfg) for st in stages]   # (meanwhile: this process's meshes)
+    done = wait()
+    explored = [[] for _ in stages]
     seconds = [0.0] * len(stages)
-    for (i, _), t in zip(jobs, took):
+    for (i, k), (state, t) in zip(jobs, done):
+        explored[i].append(_restored(stages[i], k, state, tiles[i]))
         seconds[i] += t
     for runs in explored:
         runs.sort(key=lambda r: r.loss)
@@ -1413,17 +1496,50 @@ def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,
                    for k, r in enumerate(runs)), key=lambda t: t[0])
     finish = pool[:cfg.finish] if cfg.finish else [(0.0, i, 0) for i in range(len(stages))]
     rest = cfg.steps - min(cfg.explore_steps, cfg.steps)
-
-    def go_on(job):
-        _, i, k = job
-        t0 = time.perf_counter()
-        _refine_runs(stages[i], [explored[i][k]], rest, cfg)
-        return time.perf_counter() - t0
-
-    for (_, i, _), t in zip(finish, _pool_map(go_on, finish, workers)):
+    # the longest first (a step's cost differs fourfold between the groups' systems), so
+    # that the workers end together
+    per_step = [seconds[i] / max(1, sum(r.steps + cfg.fit_steps for r in explored[i]))
+                for i in range(len(stages))]
+    finish.sort(key=lambda job: -per_step[job[1]])
+    done = pmap(_finish_job, [(stages[i], _start_index(stages[i], explored[i][k]),
+                               _run_state(explored[i][k]), rest, cfg)
+                              for _, i, k in finish])
+    for (_, i, k), (state, t) in zip(finish, done):
+        explored[i][k] = _restored(stages[i], _start_index(stages[i], explored[i][k]), state,
+                                   tiles[i])
         seconds[i] += t
     lap("finish")
     results = _pool_map(lambda i: _result(stages[i], explored[i], cfg, seconds[i], check),
-                        list(range(len(stages))), workers)
+                        list(range(len(stages))), cfg.thread_count())
     lap("results")
     return results
+
+
+def _cost_rank(group: str) -> tuple:
+    """A guess at how long a group's jobs take, to hand out the long ones first (the
+    workers then end together; the results do not depend on it): hexagons before
+    pentagons before squares before triangles, a stretch lattice (12 rotations) first
+    among equals."""
+    g = get_group(group)
+    return (len(_shape_corners(g.corners)), lattice_kind(g) == "stretch")
+
+
+def _longest_first(pmap, fn, items: list, ranks: list, wait: bool = True):
+    """``pmap(fn, items)`` with the items of the highest rank handed out first; the
+    results in the order of ``items`` (with ``wait=False``: a function that waits for
+    them)."""
+    order = sorted(range(len(items)), key=lambda j: ranks[j], reverse=True)
+    pending = pmap.start(fn, [items[j] for j in order])
+
+    def results():
+        out = [None] * len(items)
+        for j, r in zip(order, pending()):
+            out[j] = r
+        return out
+
+    return results() if wait else results
+
+
+def _start_index(stage: _Stage, run: _Run) -> int:
+    """Which of the stage's starts the run began from."""
+    return next(k for k, s in enumerate(stage.starts) if s is run.start)

@@ -33,6 +33,7 @@ from .tiling import (
     copies_meeting,
     copy_colours,
     frame_extent,
+    hex_colour,
     orientation_classes,
     shown_maps,
     texture_tensor,
@@ -325,8 +326,6 @@ def _svg_outlines(polys: np.ndarray, page: np.ndarray, tints, classes, colouring
                   with_picture: bool, stroke_mm: float) -> list[str]:
     """One ``<path>`` per copy: its outline on the page, its tint (multiplying the picture
     when there is one) and its classes (``classes`` = (orientation, colour) per copy)."""
-    from matplotlib.colors import to_hex
-
     labels, colours = classes
     out = [f'<g id="outlines" stroke="{INK}" stroke-width="{_fmt(stroke_mm)}" '
            'stroke-linejoin="round">']
@@ -335,9 +334,9 @@ def _svg_outlines(polys: np.ndarray, page: np.ndarray, tints, classes, colouring
         if colouring == "none":
             fill = 'fill="none"'
         elif with_picture:
-            fill = f'fill="{to_hex(tints[i])}" style="mix-blend-mode:multiply"'
+            fill = f'fill="{hex_colour(tints[i])}" style="mix-blend-mode:multiply"'
         else:
-            fill = f'fill="{to_hex(tints[i])}"'
+            fill = f'fill="{hex_colour(tints[i])}"'
         out.append(f'<path id="outline-{i}" class="copy orientation-{labels[i]} '
                    f'colour-{colours[i]}" {fill} '
                    f'd="{_path_d(Qp)}"/>')

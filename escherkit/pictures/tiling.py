@@ -96,10 +96,21 @@ def texture_tensor(texture) -> torch.Tensor:
 
 
 def _rgb(colour) -> np.ndarray:
-    """A colour (hex string, name, or RGB triple in [0, 1]) as a (3,) float array."""
+    """A colour (hex string, name, or RGB triple in [0, 1]) as a (3,) float array.
+    Hex strings are read here, names by matplotlib (imported only for them: it takes a
+    quarter of a second, which a saved run's pictures need not wait for)."""
+    if isinstance(colour, str) and colour.startswith("#") and len(colour) in (4, 7) and all(
+            c in "0123456789abcdefABCDEF" for c in colour[1:]):
+        digits = colour[1:] if len(colour) == 7 else "".join(c + c for c in colour[1:])
+        return np.array([int(digits[i:i + 2], 16) / 255.0 for i in (0, 2, 4)])
     from matplotlib.colors import to_rgb
 
     return np.asarray(to_rgb(colour), dtype=np.float64)
+
+
+def hex_colour(rgb) -> str:
+    """An RGB triple in [0, 1] as ``#rrggbb`` (as matplotlib's ``to_hex``)."""
+    return "#" + "".join(format(round(float(v) * 255), "02x") for v in np.clip(rgb, 0, 1))
 
 
 def rotation(phi: float) -> np.ndarray:

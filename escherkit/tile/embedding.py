@@ -691,6 +691,29 @@ def _splu_natural(A):
                          options={"SymmetricMode": True})
 
 
+try:   # SciPy's SuperLU entry point, which splu calls after its checks of the matrix
+    from scipy.sparse.linalg._dsolve import _superlu
+except ImportError:   # (a SciPy that moved it: splu itself)
+    _superlu = None
+
+_NATURAL_OPTIONS = {"DiagPivotThresh": 0.1, "ColPerm": "NATURAL", "PanelSize": None,
+                    "Relax": None, "SymmetricMode": True}
+"""The options :func:`_splu_natural` gives SuperLU."""
+
+
+def _lu_ordered(data: np.ndarray, rows32: np.ndarray, indptr32: np.ndarray, size: int):
+    """``_splu_natural`` of the CSC matrix ``(data, rows32, indptr32)`` (canonical: sorted,
+    no duplicates, int32 indices), the same factors, without splu's checks and the sparse
+    matrix object (checked once per system: 0.05-0.15 ms of a 0.3-2 ms factorisation,
+    thousands of times per fit)."""
+    if _superlu is None:
+        return _splu_natural(sp.csc_matrix((data, rows32, indptr32), shape=(size, size)))
+    with _serial_blas(size):
+        return _superlu.gstrf(size, len(data), data, rows32, indptr32,
+                              csc_construct_func=sp.csc_array, ilu=False,
+                              options=dict(_NATURAL_OPTIONS))
+
+
 def _metis_ordering(rows, indptr, size):
     """METIS nested dissection of the pattern of ``A + A^T`` (fixed seed), or None
     without pymetis."""
@@ -722,7 +745,10 @@ def _gather_permuted(rows, indptr, size, perm):
     tag = sp.csc_matrix((np.arange(1.0, len(rows) + 1), rows, indptr),
                         shape=(size, size))[perm][:, perm].tocsc()
     tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
-    return perm, tag.data.astype(np.int64) - 1, tag.indices, tag.indptr
+    if tag.has_canonical_format is False or len(tag.data) != len(rows):
+        raise RuntimeError("the permuted pattern has duplicate entries")
+    return (perm, tag.data.astype(np.int64) - 1, tag.indices.astype(np.intc),
+            tag.indptr.astype(np.intc))
 
 
 def _lu_multiply_adds(lu) -> int:
@@ -748,10 +774,8 @@ class Factorization:
     def __init__(self, system: TutteSystem, w: np.ndarray):
         self.system = s = system
         data = s._data(w)
-        size = s._pattern()[2]
         self.perm, gather, rows_p, indptr_p = s.fill_ordering()
-        A = sp.csc_matrix((data[gather], rows_p, indptr_p), shape=(size, size))
-        self.lu = _splu_natural(A)
+        self.lu = _lu_ordered(data[gather], rows_p, indptr_p, len(self.perm))
 
     def _solve(self, b, trans="N"):
         with _serial_blas(len(b)):

@@ -1,0 +1,95 @@
+"""The worker pool of the outline fit: processes or threads, the same answers in order,
+errors and Ctrl-C brought back to the caller, no worker left behind."""
+
+import multiprocessing
+import os
+import signal
+import sys
+import time
+
+import pytest
+
+from escherkit.fit.escherize import FitConfig
+from escherkit.fit.workers import parallel_mode, worker_pool
+
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="worker processes are forked on Linux only")
+
+
+def _square_and_pid(x):
+    return x * x, os.getpid()
+
+
+def _fails(x):
+    if x == 3:
+        raise ValueError(f"job {x} failed")
+    return x
+
+
+def _interrupts_the_parent(x):
+    if x == 0:
+        os.kill(os.getppid(), signal.SIGINT)
+    time.sleep(0.2 if x else 0.0)
+    return x
+
+
+def _mode_in_a_daemon(_):
+    out = [parallel_mode("auto", 2)]
+    try:
+        parallel_mode("processes", 2)
+    except ValueError as err:
+        out.append(str(err))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["threads", pytest.param("processes", marks=linux_only)])
+def test_jobs_come_back_in_order_from_their_workers(mode):
+    with worker_pool(2, mode) as pool:
+        assert pool.kind == mode
+        out = pool.map(_square_and_pid, list(range(12)))
+        wait = pool.start(_square_and_pid, [5, 6])
+        assert [v for v, _ in wait()] == [25, 36]
+    assert [v for v, _ in out] == [x * x for x in range(12)]
+    pids = {pid for _, pid in out}
+    if mode == "processes":
+        assert os.getpid() not in pids and len(pids) <= 2
+        assert multiprocessing.active_children() == []   # none left behind
+    else:
+        assert pids == {os.getpid()}
+
+
+@pytest.mark.parametrize("mode", ["threads", pytest.param("processes", marks=linux_only)])
+def test_a_failing_job_raises_its_error_in_the_caller(mode):
+    with pytest.raises(ValueError, match="job 3 failed"):
+        with worker_pool(2, mode) as pool:
+            pool.map(_fails, list(range(6)))
+    assert multiprocessing.active_children() == []
+
+
+@linux_only
+def test_ctrl_c_stops_the_workers_and_reaches_the_caller():
+    # Ctrl-C reaches the parent (the workers ignore it) while it waits for their jobs
+    with pytest.raises(KeyboardInterrupt):
+        with worker_pool(2, "processes") as pool:
+            pool.map(_interrupts_the_parent, list(range(40)))
+    assert multiprocessing.active_children() == []
+
+
+def test_one_worker_runs_here_and_modes_are_checked():
+    with worker_pool(1, "processes") as pool:
+        assert pool.kind == "serial"
+        assert pool.map(_square_and_pid, [2]) == [(4, os.getpid())]
+    for bad in ("process", "fork", None):
+        with pytest.raises(ValueError, match="parallel: expected one of 'auto'"):
+            parallel_mode(bad, 2)
+        with pytest.raises(ValueError, match="parallel: expected one of 'auto'"):
+            FitConfig(parallel=bad)
+
+
+@linux_only
+def test_a_daemonic_process_falls_back_to_threads():
+    # a multiprocessing pool's worker may not have children of its own
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        auto, refused = pool.map(_mode_in_a_daemon, [0])[0]
+    assert auto == "threads"
+    assert "'processes' needs the fork start method" in refused and "daemon=True" in refused
