@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -227,3 +229,25 @@ def test_render_tiling_of_a_folder_that_is_not_a_run_says_so_once(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert err == (f"error: {tmp_path / 'half'}: expected a finished run folder (config.json, "
                    "params.pt, mesh.obj, result.json), missing params.pt, mesh.obj, result.json")
+
+
+def test_the_command_is_main_with_the_collector_frozen_and_its_exit_code():
+    # `python -m escherkit` (and the console script) run cli.run: main's exit code, its
+    # output, and gc.freeze changing nothing of either
+    ok = subprocess.run([sys.executable, "-m", "escherkit", "groups"], capture_output=True,
+                        text=True, timeout=120)
+    assert ok.returncode == 0 and "632" in ok.stdout and "copies/cell" in ok.stdout
+    bad = subprocess.run([sys.executable, "-m", "escherkit", "escherize", "--target", "bird",
+                          "--group", "nope", "--out", "unused"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "nope" in bad.stderr
+    code = ("import gc, sys\n"
+            "from escherkit import cli\n"
+            "sys.argv = ['escherkit', 'groups']\n"
+            "try:\n"
+            "    cli.run()\n"
+            "except SystemExit as e:\n"
+            "    print('exit', e.code, gc.get_freeze_count() > 100000, file=sys.stderr)\n")
+    frozen = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert frozen.stderr.strip().endswith("exit 0 True")

@@ -291,3 +291,30 @@ def test_tiling_svg_larger_page_more_detail_or_more_copies(tmp_path):
     assert counts["cell_mm", 300.0] > 4 * counts["cell_mm", 100.0]  # nine times the area
     with pytest.raises(ValueError, match="rings: a patch of whole copies has no frame"):
         ex.save_tiling_svg(tmp_path / "t.svg", m, V, g, rings=1, cells=2)
+
+
+def test_outline_distance_is_the_exact_distance_within_its_band():
+    # a long, wiggly outline (many segments, many bins of pixels): every pixel within the
+    # band has its exact distance to the closed polyline, the others band + 1
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    r = 150 + 40 * np.sin(7 * t) + 15 * np.cos(23 * t)
+    P = np.stack([200 + r * np.cos(t), 190 + 0.8 * r * np.sin(t)], 1)
+    h, w, band = 380, 410, 6.0
+    dist = T._outline_distance(P, h, w, band)[0].numpy()
+    ys, xs = np.mgrid[0:h, 0:w]
+    q = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], 1)
+    A, B = P, np.roll(P, -1, 0)
+    exact = np.full(len(q), np.inf)
+    for a, b in zip(A, B):   # float64, every segment for every pixel
+        d = b - a
+        s = np.clip(((q - a) @ d) / (d @ d), 0, 1)
+        exact = np.minimum(exact, np.linalg.norm(q - (a + s[:, None] * d), axis=1))
+    exact = exact.reshape(h, w)
+    inside = exact <= band
+    assert inside.sum() > 20000
+    assert np.abs(dist[inside] - exact[inside]).max() < 1e-3
+    # beyond the band: the exact distance where it was measured, else band + 1 (never less
+    # than the band, so that an outline drawn within the band is the same)
+    assert np.all(dist[~inside] > band - 1e-3)
+    assert np.all((dist[~inside] == np.float32(band + 1))
+                  | (np.abs(dist[~inside] - exact[~inside]) < 1e-3))
