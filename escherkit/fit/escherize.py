@@ -55,10 +55,15 @@ end.  Every step of the refinement keeps the tile inside float64's extent bound 
 its lattice map (:meth:`_Run.solve`, as :func:`~escherkit.tile.embedding.safe_step` does
 for the optimiser).  For the translation groups the fit moves the balanced Laplacian's
 face potential as well as theta (the symmetric weights alone do not reach every tile).
-The groups' global starts and the runs go to threads, one per core (``FitConfig.workers``;
-SuperLU and most array operations release the GIL); every run is independent, so the
-result is the same for any count.  Of the explored groups only those closer than the
-best valid tile so far are checked (:func:`~escherkit.check_tile`, closest first).
+The groups' global starts and the runs are jobs of a worker per core
+(``FitConfig.workers``; :mod:`escherkit.fit.workers`): forked processes on Linux (half of a
+step is numpy on small arrays, which holds the GIL: threads gain 1.1x on two cores,
+processes 1.8x), threads elsewhere.  A run's state goes to a worker and comes back
+(:func:`_run_state`, :func:`_restored`); every run is independent, so the result is the
+same for any count and either kind, and the long jobs are handed out first
+(:func:`_cost_rank`) so that the workers end together.  Of the explored groups only
+those closer than the best valid tile so far are checked (:func:`~escherkit.check_tile`,
+closest first).
 """
 
 from __future__ import annotations
