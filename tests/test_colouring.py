@@ -219,3 +219,20 @@ def test_svg_default_fills_follow_the_proper_colouring(tmp_path):
     colours = ek.colour_copies(g, V, ek.tile_copies(g, V, rings=1))
     assert [int(c) for c, _ in found] == colours.tolist()
     assert [f for _, f in found] == [to_hex(T._rgb(T.ESCHER_PALETTES[3][c])) for c in colours]
+
+
+def test_colours_are_read_and_written_as_matplotlib_does():
+    # hex colours are parsed here (no matplotlib import while a run is saved), names by
+    # matplotlib; hex_colour is to_hex
+    from matplotlib.colors import to_hex, to_rgb
+
+    rng = np.random.default_rng(3)
+    hexes = [T.hex_colour(v) for v in rng.random((300, 3))]
+    for c in [*T.PALETTE, T.INK, T.PAPER, "#abc", "#ABCDEF", "#000", "red", "tab:blue",
+              (0.1, 0.2, 0.3), *hexes]:
+        assert np.array_equal(T._rgb(c), np.asarray(to_rgb(c))), c
+    for v in [*rng.random((300, 3)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.5, 0.25, 0.75)]:
+        assert T.hex_colour(v) == to_hex(v)
+    for bad in ("#12", "#ggg", "nocolour"):
+        with pytest.raises(ValueError):
+            T._rgb(bad)

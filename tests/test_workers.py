@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+import escherkit.fit.workers as W
 from escherkit.fit.escherize import FitConfig
 from escherkit.fit.workers import parallel_mode, worker_pool
 
@@ -93,3 +94,19 @@ def test_a_daemonic_process_falls_back_to_threads():
         auto, refused = pool.map(_mode_in_a_daemon, [0])[0]
     assert auto == "threads"
     assert "'processes' needs the fork start method" in refused and "daemon=True" in refused
+
+
+@linux_only
+def test_no_process_pool_here_means_threads(monkeypatch):
+    # a container without /dev/shm has no semaphores: multiprocessing's Pool raises OSError
+    class NoPool:
+        def Pool(self, *args, **kwargs):
+            raise OSError(38, "Function not implemented")
+
+    monkeypatch.setattr(W.multiprocessing, "get_context", lambda method: NoPool())
+    with worker_pool(2, "auto") as pool:
+        assert pool.kind == "threads"
+        assert [v for v, _ in pool.map(_square_and_pid, [1, 2, 3])] == [1, 4, 9]
+    with pytest.raises(OSError, match="not implemented"):
+        with worker_pool(2, "processes"):
+            pass

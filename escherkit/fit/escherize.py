@@ -111,7 +111,7 @@ from .outline import (
 )
 from .saving import is_picture, save_fit, tile_from_outline
 from .workers import MODES as PARALLEL_MODES
-from .workers import parallel_mode, worker_pool
+from .workers import worker_pool
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "global_starts", "is_picture", "save_fit", "shape_groups"]
@@ -1229,10 +1229,12 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     if not groups:
         raise ValueError("groups: expected at least one group name, got none")
     target = as_outline(target, "target")
-    workers = cfg.thread_count()
+    # (no more workers than the most jobs at once: a worker process costs a fork)
+    workers = min(cfg.thread_count(), max(len(groups), (cfg.refine_groups or len(groups))
+                                          * cfg.starts))
     with single_thread(), worker_pool(workers, cfg.parallel) as pmap:
         sampling = _target_sampling(target)
-        if parallel_mode(cfg.parallel, workers) == "threads":
+        if pmap.kind == "threads":
             for name in groups:   # the meshes and systems made once, before the threads
                 _setup(get_group(name).name, cfg.resolution_for(name))
         clock = time.perf_counter()

@@ -13,7 +13,8 @@ the number of workers.
 
 - ``"auto"``: processes where ``fork`` exists (Linux) and this process may have children.
   It may not when it is itself a daemonic worker, as in a multiprocessing pool. Threads
-  otherwise.
+  otherwise, and where a process pool cannot be made (no semaphores: a container
+  without /dev/shm).
 - ``"processes"``: processes, or a ValueError where there is no ``fork``.
 - ``"threads"``: threads. Their GIL switch interval is shortened while they run
   (0.2 ms): a thread back from a factorisation then waits less for the GIL.
@@ -105,6 +106,21 @@ def worker_pool(workers: int, mode: str = "auto"):
     must be picklable, and whatever the parent cached before the pool began is already in
     the workers (they are forks)."""
     kind = parallel_mode(mode, workers)
+    pool = None
+    if kind == "processes":
+        try:
+            with warnings.catch_warnings():
+                # (Python 3.12+ warns of fork in a process with threads: the workers run
+                # only numpy and SciPy on their own arrays and take no lock another thread
+                # may hold)
+                warnings.filterwarnings("ignore", category=DeprecationWarning,
+                                        message=".*fork.*")
+                pool = multiprocessing.get_context("fork").Pool(workers,
+                                                                initializer=_in_worker)
+        except OSError:   # no semaphores here (a container without /dev/shm): threads
+            if mode == "processes":
+                raise
+            kind = "threads"
     if kind == "serial":
         yield Workers(kind)
         return
@@ -117,11 +133,6 @@ def worker_pool(workers: int, mode: str = "auto"):
         finally:
             sys.setswitchinterval(saved)
         return
-    with warnings.catch_warnings():
-        # (Python 3.12+ warns of fork in a process with threads: the workers run only
-        # numpy and SciPy on their own arrays and take no lock another thread may hold)
-        warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
-        pool = multiprocessing.get_context("fork").Pool(workers, initializer=_in_worker)
     try:
         yield Workers(kind, pool)
     finally:
