@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from ..groups import isometry as iso
 from .bounds import as_numpy
@@ -22,6 +21,14 @@ from .embedding import (
 )
 
 _EPS = 1e-9
+
+
+def linprog(*args, **kwargs):
+    """``scipy.optimize.linprog``, imported when a tile first needs a linear program
+    (scipy.optimize is 0.1 s of the package's import, and most tiles need none)."""
+    from scipy.optimize import linprog as solve
+
+    return solve(*args, **kwargs)
 
 
 def _mvc(center: np.ndarray, pts: np.ndarray) -> np.ndarray:
