@@ -273,7 +273,7 @@ def test_gradient_with_nested_dissection(name):
 def test_auto_ordering_picks_nested_dissection_where_it_saves_work():
     """The choice follows the multiply-adds of the candidates' LU at the fixed reference
     weights, so it never depends on the first solve."""
-    from escherkit.tile.embedding import METIS_GAIN, _lu_multiply_adds, _splu_natural
+    from escherkit.tile.embedding import METIS_GAIN, _lu_multiply_adds, _lu_ordered
     mesh = ek.make_mesh("4*2", 60)
     costs = {}
     for ordering in ("mmd", "metis"):
@@ -281,8 +281,7 @@ def test_auto_ordering_picks_nested_dissection_where_it_saves_work():
         _, gather, rows, indptr = s.fill_ordering()
         data = s._data(np.full(mesh.n_edges, 0.5))[gather]
         size = s._pattern()[2]
-        costs[ordering] = _lu_multiply_adds(_splu_natural(
-            sp.csc_matrix((data, rows, indptr), shape=(size, size))))
+        costs[ordering] = _lu_multiply_adds(_lu_ordered(data, rows, indptr, size))
     assert costs["metis"] < METIS_GAIN * costs["mmd"]  # a real saving on this mesh
     for seed in range(2):
         s = ek.TutteSystem(mesh, "4*2")

@@ -75,7 +75,6 @@ import math
 import os
 import time
 import weakref
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,8 +109,7 @@ from .outline import (
     target_samples,
 )
 from .saving import is_picture, save_fit, tile_from_outline
-from .workers import MODES as PARALLEL_MODES
-from .workers import worker_pool
+from .workers import check_mode, worker_pool
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "global_starts", "is_picture", "save_fit", "shape_groups"]
@@ -207,9 +205,7 @@ class FitConfig:
             check_bool(name, getattr(self, name))
         check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
         self.weight_range = check_weight_range(self.weight_range)
-        if self.parallel not in PARALLEL_MODES:
-            raise ValueError(f"parallel: expected one of "
-                             f"{', '.join(map(repr, PARALLEL_MODES))}, got {self.parallel!r}")
+        check_mode(self.parallel)
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {', '.join(map(repr, METHODS))}, got "
                              f"{self.method!r}")
@@ -1071,7 +1067,8 @@ def _new_run(stage: _Stage, start: Start, tile: _Tile) -> _Run:
 
 def _explore_run(stage: _Stage, run: _Run, cfg: FitConfig) -> float:
     """One run followed onto its start and refined ``explore_steps`` steps; its seconds
-    (each run is independent of the others: runs go to threads, :func:`_pool_map`)."""
+    (each run is independent of the others: runs are jobs of the worker pool,
+    :func:`_explore_job`)."""
     t0 = time.perf_counter()
     _follow(run, cfg.fit_steps, cfg)
     run.opt = _procrustes_adam(run, cfg)
@@ -1133,15 +1130,12 @@ def _procrustes_adam(run: _Run, cfg: FitConfig) -> _Adam:
 
 
 def _pool_map(fn, items: list, workers: int) -> list:
-    """``[fn(x) for x in items]``, on up to ``workers`` threads (the sparse
-    factorisations and most array operations release the GIL).  Every item is
-    independent of the others and deterministic, so the results do not depend on
-    ``workers``; the BLAS stays on one thread (:func:`single_thread`)."""
-    workers = min(workers, len(items))
-    if workers <= 1:
-        return [fn(x) for x in items]
-    with ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(fn, items))
+    """``[fn(x) for x in items]``, on up to ``workers`` threads of this process (for
+    jobs of closures or of this process's objects: the boundary runs, the results).
+    Every item is independent of the others and deterministic, so the results do not
+    depend on ``workers``; the BLAS stays on one thread (:func:`single_thread`)."""
+    with worker_pool(min(workers, len(items)), "threads") as pool:
+        return pool.map(fn, items)
 
 
 def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
@@ -1508,7 +1502,7 @@ def _fit_batch(stages: list[_Stage], cfg: FitConfig, walls: dict | None = None,
     per_step = [seconds[i] / max(1, sum(r.steps + cfg.fit_steps for r in explored[i]))
                 for i in range(len(stages))]
     finish.sort(key=lambda job: -per_step[job[1]])
-    done = pmap(_finish_job, [(stages[i], _start_index(stages[i], explored[i][k]),
+    done = pmap.map(_finish_job, [(stages[i], _start_index(stages[i], explored[i][k]),
                                _run_state(explored[i][k]), rest, cfg)
                               for _, i, k in finish])
     for (_, i, k), (state, t) in zip(finish, done):
@@ -1532,7 +1526,7 @@ def _cost_rank(group: str) -> tuple:
 
 
 def _longest_first(pmap, fn, items: list, ranks: list, wait: bool = True):
-    """``pmap(fn, items)`` with the items of the highest rank handed out first; the
+    """``pmap.map(fn, items)`` with the items of the highest rank handed out first; the
     results in the order of ``items`` (with ``wait=False``: a function that waits for
     them)."""
     order = sorted(range(len(items)), key=lambda j: ranks[j], reverse=True)

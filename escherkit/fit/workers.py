@@ -33,7 +33,7 @@ import sys
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["MODES", "Workers", "parallel_mode", "worker_pool"]
+__all__ = ["MODES", "Workers", "check_mode", "parallel_mode", "worker_pool"]
 
 MODES = ("auto", "processes", "threads")
 """The values of ``mode`` (:func:`worker_pool`) and of ``FitConfig.parallel``."""
@@ -47,12 +47,18 @@ def _can_fork() -> bool:
             and not multiprocessing.current_process().daemon)
 
 
-def parallel_mode(mode: str = "auto", workers: int = 2) -> str:
-    """What :func:`worker_pool` runs ``workers`` jobs at a time on: ``"serial"`` (one
-    worker), ``"processes"`` or ``"threads"``."""
+def check_mode(mode) -> str:
+    """``mode`` if it is one of :data:`MODES` (``FitConfig.parallel``), else ValueError."""
     if mode not in MODES:
         raise ValueError(f"parallel: expected one of {', '.join(map(repr, MODES))}, got "
                          f"{mode!r}")
+    return mode
+
+
+def parallel_mode(mode: str = "auto", workers: int = 2) -> str:
+    """What :func:`worker_pool` runs ``workers`` jobs at a time on: ``"serial"`` (one
+    worker), ``"processes"`` or ``"threads"``."""
+    check_mode(mode)
     if workers <= 1:
         return "serial"
     if mode == "processes" and not _can_fork():
@@ -95,8 +101,6 @@ class Workers:
     def map(self, fn, items: list) -> list:
         """``[fn(x) for x in items]`` on the workers, in order of ``items``."""
         return self.start(fn, items)()
-
-    __call__ = map
 
 
 @contextlib.contextmanager

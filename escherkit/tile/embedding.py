@@ -583,8 +583,7 @@ class TutteSystem:
         for name, perm in cands.items():
             orders[name] = order = _gather_permuted(rows, indptr, size, perm)
             if len(cands) > 1:
-                lu = _splu_natural(sp.csc_matrix((data[order[1]], order[2], order[3]),
-                                                 shape=(size, size)))
+                lu = _lu_ordered(data[order[1]], order[2], order[3], size)
                 self.ordering_costs[name] = _lu_multiply_adds(lu)
         name = next(iter(cands))
         if len(cands) > 1:
@@ -683,35 +682,29 @@ def one_blas_thread():
     return _one_thread(_BLAS) if _BLAS else contextlib.nullcontext()
 
 
-def _splu_natural(A):
-    # A is already in its fill-reducing order: SuperLU keeps it (only its postorder of
-    # the elimination tree) and pivots on the diagonal where it is large enough
-    with _serial_blas(A.shape[0]):
-        return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
-                         options={"SymmetricMode": True})
-
-
 try:   # SciPy's SuperLU entry point, which splu calls after its checks of the matrix
     from scipy.sparse.linalg._dsolve import _superlu
 except ImportError:   # (a SciPy that moved it: splu itself)
     _superlu = None
 
-_NATURAL_OPTIONS = {"DiagPivotThresh": 0.1, "ColPerm": "NATURAL", "PanelSize": None,
-                    "Relax": None, "SymmetricMode": True}
-"""The options :func:`_splu_natural` gives SuperLU."""
-
 
 def _lu_ordered(data: np.ndarray, rows32: np.ndarray, indptr32: np.ndarray, size: int):
-    """``_splu_natural`` of the CSC matrix ``(data, rows32, indptr32)`` (canonical: sorted,
-    no duplicates, int32 indices), the same factors, without splu's checks and the sparse
-    matrix object (checked once per system: 0.05-0.15 ms of a 0.3-2 ms factorisation,
-    thousands of times per fit)."""
-    if _superlu is None:
-        return _splu_natural(sp.csc_matrix((data, rows32, indptr32), shape=(size, size)))
+    """LU factors of the CSC matrix ``(data, rows32, indptr32)``, already in its
+    fill-reducing order (:func:`_gather_permuted`: sorted, no duplicates, int32 indices):
+    SuperLU keeps the order (only its postorder of the elimination tree) and pivots on the
+    diagonal where it is large enough.  SuperLU is called as splu calls it, without
+    splu's checks and sparse matrix object (met once per system: 0.05-0.15 ms of a
+    0.3-2 ms factorisation, thousands of times per fit); the same factors."""
     with _serial_blas(size):
+        if _superlu is None:
+            return spla.splu(sp.csc_matrix((data, rows32, indptr32), shape=(size, size)),
+                             permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                             options={"SymmetricMode": True})
         return _superlu.gstrf(size, len(data), data, rows32, indptr32,
                               csc_construct_func=sp.csc_array, ilu=False,
-                              options=dict(_NATURAL_OPTIONS))
+                              options={"DiagPivotThresh": 0.1, "ColPerm": "NATURAL",
+                                       "PanelSize": None, "Relax": None,
+                                       "SymmetricMode": True})
 
 
 def _metis_ordering(rows, indptr, size):
@@ -745,8 +738,7 @@ def _gather_permuted(rows, indptr, size, perm):
     tag = sp.csc_matrix((np.arange(1.0, len(rows) + 1), rows, indptr),
                         shape=(size, size))[perm][:, perm].tocsc()
     tag.sort_indices()  # (else SuperLU sorts the shared index arrays in place)
-    if tag.has_canonical_format is False or len(tag.data) != len(rows):
-        raise RuntimeError("the permuted pattern has duplicate entries")
+    # (the pattern has no duplicates, nor has its permutation: SuperLU may take it as is)
     return (perm, tag.data.astype(np.int64) - 1, tag.indices.astype(np.intc),
             tag.indptr.astype(np.intc))
 
