@@ -116,6 +116,11 @@ def test_escherize_command_writes_a_loadable_run(tmp_path, capsys):
     result = json.loads((out / "result.json").read_text())
     assert [row["group"] for row in result["groups_tried"]] == ["2222", "442"]
     assert result["group"] in ("2222", "442") and result["valid"] is True
+    # the bars of every tile escherize saves, an outline target's included (its uv is
+    # the tile laid on the target, not the rest mesh's)
+    q = result["quality"]
+    assert q["slivers"] <= 0.01 and q["stretch"] <= 2 and q["stretch_above_4"] <= 0.05
+    assert "texture stretch" in text
     run = ek.load_run(out)
     assert ek.check_tile(run.mesh, run.group, run.V).ok
     d = procrustes_distance(run.V[run.mesh.boundary_loop], P)

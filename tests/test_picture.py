@@ -146,6 +146,41 @@ def test_the_saved_mesh_is_cleaner_than_the_fit_and_stays_valid(target, group):
     assert procrustes_distance(kept, fit.tile[loop]) < 1e-12
 
 
+def test_an_outline_target_s_uv_is_the_tile_laid_on_the_target(tmp_path):
+    """An outline target (no picture): the saved tile's texture coordinates are the tile
+    put onto the target by the best similarity, in the square around the target - a
+    known answer for the square of group o and a turned, scaled, shifted square target:
+    uv's corners are the target's corners in that square; no stretch; the run folder's
+    uv (params.pt, mesh.obj's vt) are the same."""
+    fit = square_fit(7)
+    c, s = math.cos(0.4), math.sin(0.4)
+    corners = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    target = corners @ (3.0 * np.array([[c, -s], [s, c]])).T + [5.0, -2.0]
+    saved = prepare_tile(fit, outline=target)
+    assert saved.quality["stretch"] == pytest.approx(1.0, abs=1e-9)
+    assert saved.quality["stretch_above_4"] == 0
+    uv = saved.mesh.uv
+    assert uv.min() >= 0 and uv.max() <= 1
+    lo, hi = target.min(axis=0), target.max(axis=0)
+    side = (hi - lo).max() * 1.04
+    back = uv * side + (0.5 * (lo + hi) - 0.5 * side)   # uv in the target's frame
+    loop = saved.mesh.boundary_loop
+    for p in target:   # every target corner is a corner of the laid tile
+        assert np.linalg.norm(back[loop] - p, axis=1).min() < 1e-6
+    assert procrustes_distance(back[loop], target) < 1e-9
+    # the whole tile is laid by one similarity: its interior too, no triangle turned
+    from escherkit.tile.checks import signed_areas
+    assert (signed_areas(back, saved.mesh.faces) > 0).all()
+    run_dir = tmp_path / "run"
+    save_fit(fit, run_dir, outline=target, tiling_size=64)
+    run = ek.load_run(run_dir)
+    np.testing.assert_allclose(run.mesh.uv, uv, atol=1e-12)
+    vt = [ln.split()[1:] for ln in (run_dir / "mesh.obj").read_text().splitlines()
+          if ln.startswith("vt ")]
+    np.testing.assert_allclose(np.array(vt, float), uv, atol=1e-8)
+    assert json.loads((run_dir / "result.json").read_text())["quality"]["stretch"] < 1.001
+
+
 def test_without_a_clean_tile_the_fit_s_own_is_saved_exactly(monkeypatch):
     """Where neither the re-triangulation nor the clean interior gives parameters (never
     expected; forced here), the saved tile is the fit's own, its potential included."""
