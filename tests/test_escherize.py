@@ -92,6 +92,29 @@ def test_fit_is_valid_better_than_the_rest_tile_and_reports_its_distance():
     assert r.distance <= r.start_distance + 1e-9 or r.distance < 0.05
 
 
+def test_the_fit_does_not_depend_on_the_target_s_units_or_place():
+    """A target in other units or far from the origin is fitted as the same figure: scaled
+    by a power of two it gives the same fit bit for bit, in micrometres (1e-6) or survey
+    coordinates (1e6 wide, 3e7 from the origin) the same distance up to rounding (before
+    the target was put in its own frame, 1e6 units wide lost every start to a fixed
+    determinant threshold: 12x farther)."""
+    from escherkit.fit.escherize import _in_unit_frame
+
+    P = simplify_outline(load_outline("fish"), 60)
+    P = (P - P.mean(axis=0)) / np.ptp(P, axis=0).max()
+    assert _in_unit_frame(P) is P     # a target in its own frame is not touched
+    groups = ["2222", "xx"]
+    best, table = escherize_groups(P, groups, FitConfig(**TINY))
+    same, _ = escherize_groups(P * 2.0 ** 20, groups, FitConfig(**TINY))
+    assert same.distance == best.distance and np.array_equal(same.V, best.V)
+    for Q in (P * 1e-6, P * 1e6 + [3e7, -1e7]):
+        other, rows = escherize_groups(Q, groups, FitConfig(**TINY))
+        assert other.valid and other.group == best.group
+        assert other.distance == pytest.approx(best.distance, rel=0.05, abs=1e-4)
+        for a, b in zip(rows, table):
+            assert a["start_score"] == pytest.approx(b["start_score"], rel=0.05)
+
+
 def test_group_search_keeps_the_best_and_rigid_groups_are_refused():
     target = simplify_outline(load_outline("bird"), 60)
     best, table = escherize_groups(target, ["632", "2222"], FitConfig(**TINY))

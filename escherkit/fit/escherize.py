@@ -567,6 +567,25 @@ def _rotations(angles: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
+def _in_unit_frame(target: np.ndarray) -> np.ndarray:
+    """The target outline moved and scaled to a frame of its own size (extent in [0.5, 2),
+    its centre within about that of the origin), which the fit's thresholds and normal
+    equations are made for: a figure in micrometres or in survey coordinates (1e6 units
+    wide, 3e7 from the origin) fits as the same figure in unit coordinates does (the
+    distance is that of a similarity-invariant measure).  Moves only by powers of two and
+    multiples of them, so a target already in such a frame is returned as it is, bit for
+    bit, and scaling is exact."""
+    lo, hi = target.min(axis=0), target.max(axis=0)
+    k = math.floor(math.log2(float((hi - lo).max())))
+    q = 2.0 ** k                                 # extent / q in [1, 2)
+    centre = np.round(0.5 * (lo + hi) / (2 * q)) * (2 * q)
+    if k in (-1, 0):
+        if not centre.any():
+            return target
+        return target - centre
+    return (target - centre) * 2.0 ** -k
+
+
 def _target_sampling(target: np.ndarray, n: int = 120):
     """``(Wd, tw)``: the target read at 1024 points (for the corner placements) and its
     procrustes samples (n, centred; :func:`~escherkit.fit.outline.target_samples`), made
@@ -796,7 +815,7 @@ def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:
     """The best tile of ``group`` for the target outline (m,2) (see the module docs)."""
     with single_thread():
         cfg = config or FitConfig()
-        target = as_outline(target, "target")
+        target = _in_unit_frame(as_outline(target, "target"))
         stage = _global_stage(target, group, cfg)
         if cfg.method == "boundary":
             rows, best = _pick_boundary([stage], cfg, {}, None)
@@ -1222,7 +1241,7 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
     groups = shape_groups() if groups in (None, "auto") else list(groups)
     if not groups:
         raise ValueError("groups: expected at least one group name, got none")
-    target = as_outline(target, "target")
+    target = _in_unit_frame(as_outline(target, "target"))
     # (no more workers than the most jobs at once: a worker process costs a fork)
     workers = min(cfg.thread_count(), max(len(groups), (cfg.refine_groups or len(groups))
                                           * cfg.starts))
