@@ -222,6 +222,37 @@ def test_save_fit_is_a_run_folder_writer_like_optimize(tmp_path):
     assert (foreign / "config.json").read_text() == '{"mine": 1}'
 
 
+@pytest.mark.parametrize("fault", [RuntimeError("disk full"), KeyboardInterrupt()])
+def test_a_save_that_fails_half_way_leaves_nothing_behind(tmp_path, monkeypatch, capsys,
+                                                          fault):
+    """A fitted tile whose saving fails after some files are written (a fault in the
+    tiling picture, or Ctrl-C there): save_fit removes what it wrote - there is no
+    checkpoint to resume a save from - and the command leaves no folder at all."""
+    import escherkit.fit.optimize
+    from escherkit.fit.saving import save_fit
+
+    def broken(*args, **kwargs):
+        raise fault
+
+    monkeypatch.setattr(escherkit.fit.optimize, "tiling_image", broken)
+    r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(type(fault)):
+        save_fit(r, out, tiling_size=64)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    poly = tmp_path / "shape.txt"
+    poly.write_text("\n".join(f"{x} {y}" for x, y in simplify_outline(load_outline("fish"),
+                                                                       60)))
+    cli_out = tmp_path / "deep" / "cli"
+    rc = main(["escherize", "--target", str(poly), "--group", "442", "--out", str(cli_out),
+               "--steps", "5", "--mesh-resolution", "6"])
+    assert rc == (130 if isinstance(fault, KeyboardInterrupt) else 2)
+    assert not (tmp_path / "deep").exists()
+    capsys.readouterr()
+
+
 def test_group_search_refines_only_the_groups_with_the_closest_starts():
     target = simplify_outline(load_outline("bird"), 60)
     groups = ["632", "2222", "xx"]

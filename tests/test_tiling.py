@@ -207,6 +207,41 @@ def test_tiling_picture_covers_its_frame_edge_to_edge(name, phi, size):
     assert img.shape == (*size, 3) and img.min() > 0.999  # no paper shows anywhere
 
 
+@pytest.mark.parametrize("name", ["632", "2222/hexagon", "*x", "22x"])
+def test_the_window_s_copies_are_those_of_the_square_of_rings(name):
+    """The window's cells counted along each lattice vector give the same copies meeting
+    it as the square of rings does, in the same order, from fewer copies made."""
+    g, m, V = random_tile(name)
+    ext = T.frame_extent(g, V, 0.7, (64, 160))
+    square = ek.tile_copies(g, V, T.rings_to_cover(g, V, ext, 0.7))
+    pair = T.cells_to_cover(g, V, ext, 0.7)
+    fewer = T.window_copies(g, V, 0.7, ext)
+    assert len(fewer) <= len(square)
+    a = square[T.copies_meeting(g, V, square, 0.7, ext)]
+    b = fewer[T.copies_meeting(g, V, fewer, 0.7, ext)]
+    np.testing.assert_array_equal(a, b)
+    assert len(fewer) == g.copies_per_cell * (2 * pair[0] + 1) * (2 * pair[1] + 1)
+
+
+def test_an_elongated_tile_s_tiling_is_drawn_edge_to_edge():
+    """A 200:1 rectangle (group o, the lattice stretched) used to need 232 rings of cells,
+    216,225 copies, and was refused; counted along each lattice vector its window needs
+    49 x 7 cells."""
+    g = ek.get_group("o")
+    A = np.diag([200.0 ** 0.5, 200.0 ** -0.5])
+    d = g.deformed(A)
+    m = ek.make_mesh(g, 5)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(m, g)().numpy() @ A.T
+    ext = T.frame_extent(d, V, 0.0, 96)
+    assert len(T.window_copies(d, V, 0.0, ext)) < 1000
+    img = T.tiling_image(m, V, WHITE, d, size=96, colouring="none", outline=False,
+                         background="black")
+    assert img.shape == (96, 96, 3) and img.min() > 0.999
+    with pytest.raises(ValueError, match="non-negative int or a pair"):
+        ek.tile_copies(d, V, (1, -1))
+
+
 def _half(a):
     return a.reshape(a.shape[0] // 2, 2, a.shape[1] // 2, 2, 3).mean(axis=(1, 3))
 

@@ -391,6 +391,13 @@ def _with_uv(mesh, uv):
     return dataclasses.replace(mesh, uv=np.asarray(uv, dtype=np.float64))
 
 
+def _remove_new(folder: Path, before: set) -> None:
+    """Remove the files of ``folder`` whose names are not in ``before``."""
+    for p in folder.iterdir():
+        if p.name not in before and p.is_file():
+            p.unlink(missing_ok=True)
+
+
 def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = None,
              outline: np.ndarray | None = None, tiling_size: int = 1024,
              render_size: int = 128, texture_size: int = 128, extra: dict | None = None,
@@ -448,9 +455,16 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
         refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that it is ours
         t1 = time.perf_counter()
         fields["save_seconds"] = {**saved.seconds, "prepare": t1 - t0}
-        report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
-                           saved.texture, params, [], fields, tiling_size=tiling_size,
-                           report=saved.report, note="saving the fitted tile",
-                           colouring="none" if saved.texture.shape[0] == 3 else "proper")
+        before = {p.name for p in out_dir.iterdir()}
+        try:
+            report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
+                               saved.texture, params, [], fields, tiling_size=tiling_size,
+                               report=saved.report, note="saving the fitted tile",
+                               colouring="none" if saved.texture.shape[0] == 3 else "proper")
+        except BaseException:
+            # nothing to resume from (the fit is in memory): what this save began goes,
+            # a folder it found empty is left empty (a run it overwrote stays marked)
+            _remove_new(out_dir, before)
+            raise
     return OptimizeResult(saved.mesh, saved.group, saved.V, saved.phi, saved.theta,
                           saved.texture, [], report, out_dir, config, saved.potential)

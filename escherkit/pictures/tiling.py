@@ -528,17 +528,44 @@ def copies_meeting(group: GroupSpec, V: np.ndarray, canonical: np.ndarray, phi: 
     return np.flatnonzero(keep)
 
 
-def rings_to_cover(group: GroupSpec, V: np.ndarray, extent, phi: float = 0.0) -> int:
-    """Rings of lattice cells whose copies cover the window ``extent`` (shown frame)."""
+def _reach(V: np.ndarray, extent, phi: float) -> float:
+    """How far from the tile's centre a copy that meets the window ``extent`` can be."""
     xmin, xmax, ymin, ymax = extent
     centre = rotation(phi) @ V.mean(axis=0)
     corners = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]])
     radius = float(np.max(np.linalg.norm(V - V.mean(axis=0), axis=1)))
-    reach = float(np.max(np.linalg.norm(corners - centre, axis=1))) + 2.0 * radius
+    return float(np.max(np.linalg.norm(corners - centre, axis=1))) + 2.0 * radius
+
+
+def rings_to_cover(group: GroupSpec, V: np.ndarray, extent, phi: float = 0.0) -> int:
+    """Rings of lattice cells whose copies cover the window ``extent`` (shown frame)."""
     L = group.lattice
     det = abs(np.linalg.det(L))
     height = det / float(np.max(np.linalg.norm(L, axis=1)))  # the narrower cell height
-    return int(math.ceil(reach / height)) + 1
+    return int(math.ceil(_reach(V, extent, phi) / height)) + 1
+
+
+def cells_to_cover(group: GroupSpec, V: np.ndarray, extent, phi: float = 0.0
+                   ) -> tuple[int, int]:
+    """Cells ``(ri, rj)`` each way along the two lattice vectors whose copies cover the
+    window ``extent`` (shown frame), counted in lattice coordinates: the window's span
+    there, widened by every copy's own span (each isometry of a cell applied to the tile)
+    and two cells for where a cell's copies sit (or :func:`rings_to_cover`'s rings where
+    those are fewer).  The same copies meet the window as with that square of cells, but
+    an elongated tile needs far fewer (a 200:1 rectangle: 49 x 7 cells, not 465 x 465)."""
+    L = group.lattice
+    Linv = np.linalg.inv(L)                     # p = (a, b) @ L  ->  (a, b) = p @ Linv
+    V = np.asarray(V, dtype=np.float64)
+    c = V.mean(axis=0)
+    xmin, xmax, ymin, ymax = extent
+    shown = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]])
+    window = (shown @ rotation(phi) - c) @ Linv   # shown = R p: p = R^T shown
+    spans = np.concatenate([((V - c) @ g[:, :2].T) @ Linv for g in group.cell_isometries])
+    lo = window.min(axis=0) - spans.max(axis=0) - 2.0
+    hi = window.max(axis=0) - spans.min(axis=0) + 2.0
+    need = np.ceil(np.maximum(np.abs(lo), np.abs(hi)))
+    square = rings_to_cover(group, V, extent, phi)   # also enough: the lesser of the two
+    return min(int(need[0]), square), min(int(need[1]), square)
 
 
 # ------------------------------------------------------------------------- tile image
@@ -914,7 +941,13 @@ def window_copies(group: GroupSpec, V: np.ndarray, phi: float, extent, rings=Non
     the window ``extent`` of the shown frame), at most ``MAX_COPIES`` (else a ValueError
     that suggests ``advice``)."""
     if rings is None:
-        rings = rings_to_cover(group, V, extent, phi)
+        cover = cells_to_cover(group, V, extent, phi)
+        copies = group.copies_per_cell * (2 * cover[0] + 1) * (2 * cover[1] + 1)
+        if copies > MAX_COPIES:
+            raise ValueError(f"the window needs {2 * cover[0] + 1} x {2 * cover[1] + 1} "
+                             f"lattice cells, {copies} copies of the tile (at most "
+                             f"{MAX_COPIES}): choose {advice}")
+        return tile_copies(group, V, cover)
     if isinstance(rings, bool) or not isinstance(rings, (int, np.integer)) or rings < 0:
         raise ValueError(f"rings: expected an int >= 0, got {rings!r}")
     copies = group.copies_per_cell * (2 * int(rings) + 1) ** 2

@@ -35,22 +35,29 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
     V : (n,2) array or tensor, optional
         The tile; its centroid picks, for each copy in a lattice cell, the representative
         nearest to the tile.  Left out: the basic tile's reference point.
-    rings : int
-        Rings of lattice cells around the tile's cell (0: one cell).
+    rings : int or (int, int)
+        Rings of lattice cells around the tile's cell (0: one cell); a pair ``(ri, rj)``
+        takes ``ri`` cells each way along the first lattice vector and ``rj`` along the
+        second (a window over an elongated lattice needs few along its long vector).
 
     Returns
     -------
     (K, 2, 3) float64 ndarray (or tensor on ``V``'s device if ``V`` is a tensor)
-        ``[A | t]`` per copy, the tile itself first; copy k is ``V @ A_k.T + t_k``.
-        ``K = copies_per_cell * (2 * rings + 1)^2``.
+        ``[A | t]`` per copy, the tile itself first, then ring by ring; copy k is
+        ``V @ A_k.T + t_k``.  ``K = copies_per_cell * (2 * rings + 1)^2`` (``(2 ri + 1)
+        (2 rj + 1)`` cells for a pair).
     """
     group = get_group(group)
-    if not isinstance(rings, (int, np.integer)) or rings < 0:
-        raise ValueError(f"rings: expected a non-negative int, got {rings!r}")
+    pair = rings if isinstance(rings, (tuple, list)) and len(rings) == 2 else (rings, rings)
+    if not all(isinstance(r, (int, np.integer)) and not isinstance(r, bool) and r >= 0
+               for r in pair):
+        raise ValueError(f"rings: expected a non-negative int or a pair of them, got "
+                         f"{rings!r}")
+    ri, rj = (int(r) for r in pair)
     c = group.reference_point if V is None else as_numpy(V).mean(axis=0)
     L = group.lattice
     cells = [group._reduce(g, L, c) for g in group.cell_isometries]
-    ij = np.array([(i, j) for i in range(-rings, rings + 1) for j in range(-rings, rings + 1)])
+    ij = np.array([(i, j) for i in range(-ri, ri + 1) for j in range(-rj, rj + 1)])
     ij = ij[np.argsort(np.abs(ij).max(axis=1) * 1000 + np.abs(ij).sum(axis=1), kind="stable")]
     out = []
     for shift in ij @ L:
