@@ -98,7 +98,10 @@ from ..tile.mesh import TileMesh, _shape_corners, make_mesh
 from .boundary import _is_simple, lattice_gradient, lattice_map, refine_boundary
 from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
 from .outline import (
+    _complex,
     _shift_scores,
+    _spectrum,
+    _spectrum_scores,
     as_outline,
     best_phase,
     procrustes_align,
@@ -365,9 +368,16 @@ def _target_at(Wd: np.ndarray, t: np.ndarray) -> np.ndarray:
     shape) in R."""
     M = len(Wd)
     u = np.mod(t, 1.0) * M
-    i = np.floor(u).astype(np.int64) % M
-    f = (u - np.floor(u))[..., None]
-    return (1 - f) * Wd[i] + f * Wd[(i + 1) % M]
+    fl = np.floor(u)
+    i = fl.astype(np.int64) % M
+    f = u - fl
+    g = 1 - f
+    out = np.empty(t.shape + (2,))
+    for c in (0, 1):    # one coordinate at a time, from contiguous columns
+        col = np.ascontiguousarray(Wd[:, c])
+        nxt = np.roll(col, -1)                                   # Wd[(i + 1) % M]
+        np.add(g * col[i], f * nxt[i], out=out[..., c])
+    return out
 
 
 def _params_from_corners(space: BoundarySpace, tau: np.ndarray) -> np.ndarray:
@@ -548,7 +558,8 @@ def _solve_starts(space: BoundarySpace, kind: str, w: np.ndarray, R: np.ndarray 
         best = np.full(int(ok.sum()), np.inf)
         for j in range(sub):
             us = resample_batch(u, n, j / sub)
-            best = np.minimum(best, _shift_scores(us - us.mean(1, keepdims=True), tw).min(-1))
+            zu = _complex(us - us.mean(1, keepdims=True))
+            best = np.minimum(best, _spectrum_scores(zu, *_spectrum(tw, keep=True)).min(-1))
         scores[ok] = best
     return scores, x, L
 

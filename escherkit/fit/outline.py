@@ -123,20 +123,29 @@ def resample_batch(P: np.ndarray, n: int, phase=0.0) -> np.ndarray:
     ``phase`` a number or one per polygon (K,), or per polygon and sample (K, n)."""
     P = np.asarray(P, dtype=np.float64)
     K, b = P.shape[:2]
-    seg = np.roll(P, -1, axis=1) - P
-    length = np.sqrt((seg ** 2).sum(-1))                       # (K, b)
+    seg = np.empty_like(P)                                     # P[i + 1] - P[i], closed
+    np.subtract(P[:, 1:], P[:, :-1], out=seg[:, :-1])
+    np.subtract(P[:, 0], P[:, -1], out=seg[:, -1])
+    sx, sy = seg[..., 0], seg[..., 1]
+    length = np.sqrt(sx * sx + sy * sy)                        # (K, b)
     cum = np.cumsum(length, axis=1)                            # (K, b): cum[:, -1] = L
     L = cum[:, -1:]
-    phase = np.broadcast_to(np.asarray(phase, dtype=np.float64).reshape(
-        (K, -1) if np.ndim(phase) else (1, 1)), (K, n))
-    s = np.mod((np.arange(n) + phase) / n, 1.0)                # arc-length fractions
+    if np.ndim(phase):
+        phase = np.broadcast_to(np.asarray(phase, dtype=np.float64).reshape(K, -1), (K, n))
+        s = np.mod((np.arange(n) + phase) / n, 1.0)            # arc-length fractions
+    else:   # one phase for all: the fractions made once
+        s = np.broadcast_to(np.mod((np.arange(n) + float(phase)) / n, 1.0), (K, n))
     # one searchsorted for all rows: row k's fractions shifted by k
     rows = np.arange(K)[:, None]
     flat = (cum / np.maximum(L, 1e-300) + rows).ravel()
     idx = np.searchsorted(flat, (s + rows).ravel(), side="right").reshape(K, n) - rows * b
     idx = np.clip(idx, 0, b - 1) + rows * b                    # into the flattened rows
     frac = (s * L - (cum - length).ravel()[idx]) / np.maximum(length.ravel()[idx], 1e-300)
-    return P.reshape(-1, 2)[idx] + frac[..., None] * seg.reshape(-1, 2)[idx]
+    out = np.empty((K, n, 2))
+    for c in (0, 1):    # one coordinate at a time: gathers from contiguous arrays
+        pc, sc = np.ascontiguousarray(P[..., c]).ravel(), np.ascontiguousarray(seg[..., c])
+        np.add(pc[idx], frac * sc.ravel()[idx], out=out[..., c])
+    return out
 
 
 def canonical_start(P) -> np.ndarray:
@@ -171,9 +180,40 @@ def _shift_scores(u, w) -> np.ndarray:
     """
     u = u.detach().cpu().numpy() if hasattr(u, "detach") else np.asarray(u)
     w = w.detach().cpu().numpy() if hasattr(w, "detach") else np.asarray(w)
-    zu, zw = u[..., 0] + 1j * u[..., 1], w[..., 0] + 1j * w[..., 1]
-    corr = np.fft.ifft(np.conj(np.fft.fft(zw, axis=-1)) * np.fft.fft(zu, axis=-1), axis=-1)
-    norms = np.sum(np.abs(zu) ** 2, axis=-1) * np.sum(np.abs(zw) ** 2, axis=-1)
+    return _spectrum_scores(_complex(u), *_spectrum(w))
+
+
+def _complex(u: np.ndarray) -> np.ndarray:
+    """(..., n, 2) points as (..., n) complex numbers x + iy (a view of ``u`` where its
+    pairs lie in memory as complex numbers do)."""
+    if u.dtype == np.float64 and u.flags.c_contiguous and u.shape[-1] == 2:
+        return u.view(np.complex128)[..., 0]
+    z = np.empty(u.shape[:-1], dtype=np.complex128)
+    z.real, z.imag = u[..., 0], u[..., 1]
+    return z
+
+
+def _spectrum(w: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(conj(fft(zw)), |zw|^2)`` of the target samples w (..., n, 2), the target's part
+    of :func:`_shift_scores`.  ``keep``: the last target's is kept and given again for the
+    same array object (a fit scores thousands of outlines against one target's samples,
+    which it never changes)."""
+    last = _SPECTRUM
+    if keep and last and last[0] is w:
+        return last[1]
+    zw = _complex(w)
+    out = np.conj(np.fft.fft(zw, axis=-1)), np.sum(np.abs(zw) ** 2, axis=-1)
+    if keep:
+        _SPECTRUM[:] = [w, out]
+    return out
+
+
+_SPECTRUM: list = []
+
+
+def _spectrum_scores(zu: np.ndarray, fw: np.ndarray, ww: np.ndarray) -> np.ndarray:
+    corr = np.fft.ifft(fw * np.fft.fft(zu, axis=-1), axis=-1)
+    norms = np.sum(np.abs(zu) ** 2, axis=-1) * ww
     return 1.0 - np.abs(corr) ** 2 / norms[..., None]
 
 
