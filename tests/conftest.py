@@ -1,11 +1,20 @@
+import atexit
 import os
+import shutil
 import signal
+import tempfile
 
 import numpy as np
 import pytest
 import torch
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# the fit's disk cache (escherkit.fit.setup_cache) in a folder of the test session's own,
+# not the user's ~/.cache
+if "ESCHERKIT_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="escherkit-test-cache-")
+    os.environ["ESCHERKIT_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 torch.set_num_threads(2)
 
 import escherkit as ek  # noqa: E402

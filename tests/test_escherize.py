@@ -3,6 +3,7 @@ the refined fit, the group search and the escherize command."""
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -485,6 +486,75 @@ def test_refinement_keeps_the_tile_inside_the_extent_bound_under_its_lattice():
     assert run.lat[0] == kept
 
 
+def test_the_disk_cache_gives_the_same_setup_and_fit_and_survives_bad_files(tmp_path,
+                                                                           monkeypatch):
+    """The meshes, boundary spaces and orderings read back from the disk cache are the
+    ones made (array for array), so a fit from a warm cache is the fit from a cold one,
+    bit for bit, in fresh processes; a damaged file is ignored and made anew, a folder
+    that cannot be written leaves the fit without the cache, and changed code reads no
+    old file."""
+    import subprocess
+    import sys
+
+    from escherkit.fit import escherize as E
+    from escherkit.fit import setup_cache
+
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("ESCHERKIT_CACHE_DIR", str(folder))
+    for name, res in [("632", 7), ("2222/hexagon", 6), ("*x", 6)]:
+        g = ek.get_group(name)
+        made = E._setup.__wrapped__(name, res)
+        assert len(list(folder.glob("*.npz"))) >= 1
+        again = E._from_cache(g, res, setup_cache.load(g.name, res))
+        assert again is not None
+        for a, b in zip(made, again):
+            for key in ("vertices", "faces", "uv", "corners", "edges", "x0", "N", "Px0",
+                        "trans", "seg", "frac"):
+                if hasattr(a, key):
+                    assert np.array_equal(getattr(a, key), getattr(b, key)), (name, key)
+        s0, s1 = E.tutte_system(made[0], g), E.tutte_system(again[0], g)
+        for u, v in zip(s0.fill_ordering(), s1.fill_ordering()):
+            assert np.array_equal(u, v)
+        assert s0.ordering_used == s1.ordering_used
+    code = ("import json\n"
+            "from escherkit.fit.escherize import FitConfig, escherize_groups\n"
+            "from escherkit.fit.outline import load_outline, simplify_outline\n"
+            "t = simplify_outline(load_outline('bird'), 60)\n"
+            f"b, _ = escherize_groups(t, ['632', 'xx'], FitConfig(**{TINY!r}))\n"
+            "print(json.dumps([b.group, b.distance, b.theta.tolist()]))\n")
+
+    def fit(cache):
+        env = {**os.environ, "ESCHERKIT_CACHE_DIR": str(cache)}
+        return json.loads(subprocess.run([sys.executable, "-c", code], env=env, text=True,
+                                         capture_output=True, check=True).stdout)
+
+    fresh = tmp_path / "fresh"
+    cold = fit(fresh)
+    files = sorted(fresh.glob("*.npz"))
+    assert len(files) == 2
+    assert fit(fresh) == cold                  # warm: read back, the same fit
+    files[0].write_bytes(files[0].read_bytes()[:100])          # truncated
+    files[1].write_bytes(b"not an npz at all")
+    assert fit(fresh) == cold
+    assert all(np.load(f, allow_pickle=False)["N"].ndim == 2 for f in files)  # made anew
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    assert fit(blocked / "cache") == cold      # cannot be written: no cache, same fit
+    assert fit("off") == cold
+    monkeypatch.setenv("ESCHERKIT_CACHE_DIR", "off")       # off: nothing read or written
+    assert setup_cache.cache_dir() is None and setup_cache.load("632", 7) is None
+    assert setup_cache.store("632", 7, {"N": np.zeros(2)}) is False
+    # a file whose arrays do not fit the group is not taken
+    bad = {**dict(np.load(files[0])), "x0": np.zeros(3)}
+    assert E._from_cache(ek.get_group("632"), 7, bad) is None
+    # changed code: another key, so another file name
+    key = setup_cache.code_key()
+    setup_cache.code_key.cache_clear()
+    monkeypatch.setattr(setup_cache, "_FORMAT", setup_cache._FORMAT + 1)
+    assert setup_cache.code_key() != key
+    setup_cache.code_key.cache_clear()
+
+
 def test_processes_and_threads_give_the_same_fit_as_one_worker_from_cold_caches():
     # a fresh process: the meshes, systems and their orderings are made while the
     # workers start (a shared system's ordering was once chosen by two threads at once);
@@ -511,7 +581,7 @@ def test_processes_and_threads_give_the_same_fit_as_one_worker_from_cold_caches(
         "        best.lattice_params.tolist(), [r['distance'] for r in table], sorted(walls)]\n"
         "print(json.dumps(out))\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+                         check=True, env={**os.environ, "ESCHERKIT_CACHE_DIR": "off"})
     out = json.loads(res.stdout)
     one = out["1 threads"]
     for key in out:

@@ -95,6 +95,7 @@ from ..tile.embedding import (
     weight_range_bounds,
 )
 from ..tile.mesh import TileMesh, _shape_corners, make_mesh
+from . import setup_cache
 from .boundary import _is_simple, lattice_gradient, lattice_map, refine_boundary
 from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
 from .outline import (
@@ -342,13 +343,61 @@ def boundary_space(mesh: TileMesh, group: GroupSpec | str) -> BoundarySpace:
 @functools.cache
 def _setup(group: str, resolution: int):
     """``(mesh, space)`` of a group at a mesh resolution: made once per process (the mesh
-    keeps its Tutte system and fill-reducing ordering, the space its null space)."""
+    keeps its Tutte system and fill-reducing ordering, the space its null space), read
+    from the disk cache where an earlier process made them (:mod:`.setup_cache`)."""
     g = get_group(group)
-    mesh = make_mesh(g, resolution)
-    space = boundary_space(mesh, g)
-    tutte_system(mesh, g).fill_ordering()   # (before any thread factorises it)
+    found = _from_cache(g, resolution, setup_cache.load(g.name, resolution))
+    if found is None:
+        mesh = make_mesh(g, resolution)
+        space = boundary_space(mesh, g)
+        system = tutte_system(mesh, g)
+        system.fill_ordering()   # (before any thread factorises it)
+        setup_cache.store(g.name, resolution, _cache_arrays(mesh, space, system))
+    else:
+        mesh, space = found
     if len(tutte_system(mesh, g).roles.gauge):
         _circulation(mesh, g.name)
+    return mesh, space
+
+
+def _cache_arrays(mesh: TileMesh, space: BoundarySpace, system) -> dict:
+    """What :func:`_setup` keeps on disk: the mesh, the boundary space's own arrays (the
+    rest is derived from them), the system's fill-reducing ordering."""
+    costs = system.ordering_costs
+    return {"vertices": mesh.vertices, "faces": mesh.faces, "uv": mesh.uv,
+            "sides": np.concatenate(mesh.sides), "side_sizes": np.array(
+                [len(x) for x in mesh.sides]), "corners": mesh.corners, "edges": mesh.edges,
+            "resolution": np.array(mesh.resolution), "x0": space.x0, "N": space.N,
+            "corner_pos": space.corner_pos, "rest_param": space.rest_param,
+            "perm": system.fill_ordering()[0], "ordering": np.array(system.ordering_used),
+            "cost_names": np.array(sorted(costs), dtype=str),
+            "cost_values": np.array([costs[k] for k in sorted(costs)], dtype=np.int64)}
+
+
+def _from_cache(g: GroupSpec, resolution: int, z: dict | None):
+    """``(mesh, space)`` from the cached arrays ``z`` (their system given its ordering),
+    or None where there are none or they do not fit together."""
+    if z is None:
+        return None
+    try:
+        sizes = z["side_sizes"]
+        sides = tuple(np.split(z["sides"], np.cumsum(sizes)[:-1]))
+        mesh = TileMesh(vertices=z["vertices"], faces=z["faces"], uv=z["uv"], sides=sides,
+                        corners=z["corners"], edges=z["edges"], group=g.name,
+                        resolution=int(z["resolution"]))
+        loop = mesh.boundary_loop
+        b = len(loop)
+        if len(sides) != g.n_sides or z["x0"].shape != (2 * b,) or z["N"].ndim != 2 or \
+                z["N"].shape[0] != 2 * b or z["rest_param"].shape != (b,) or \
+                z["corner_pos"].shape != (len(mesh.corners),) or \
+                z["cost_names"].shape != z["cost_values"].shape:
+            return None
+        system = tutte_system(mesh, g)
+        system.set_ordering(str(z["ordering"]), z["perm"], dict(zip(
+            (str(k) for k in z["cost_names"]), (int(v) for v in z["cost_values"]))))
+        space = BoundarySpace(loop, z["x0"], z["N"], z["corner_pos"], z["rest_param"])
+    except (KeyError, ValueError, TypeError, IndexError):
+        return None
     return mesh, space
 
 

@@ -566,6 +566,23 @@ class TutteSystem:
                 self._choose_ordering()
         return self._ordering
 
+    def set_ordering(self, name: str, perm: np.ndarray, costs: dict | None = None):
+        """Take the fill-reducing ordering ``perm`` (chosen as ``name``, "mmd" or
+        "metis") that :meth:`fill_ordering` chose for this pattern before (a cache on
+        disk keeps it): the same factors as choosing it again.  ValueError for a
+        ``perm`` that is not a permutation of the factorised matrix's rows."""
+        rows, indptr, size = self._pattern()
+        perm = np.asarray(perm)
+        if name not in ("mmd", "metis") or perm.shape != (size,) or \
+                perm.dtype.kind not in "iu" or \
+                not np.array_equal(np.sort(perm), np.arange(size)):
+            raise ValueError(f"ordering: expected a permutation of {size} rows named 'mmd' "
+                             f"or 'metis', got {name!r} of shape {perm.shape}")
+        with _ORDERING_LOCK:
+            self.ordering_costs = dict(costs or {})
+            self.ordering_used = name
+            self._ordering = _gather_permuted(rows, indptr, size, perm.astype(np.int64))
+
     def _choose_ordering(self):
         rows, indptr, size = self._pattern()
         data = self._data(np.full(self.n_edges, 0.5))
