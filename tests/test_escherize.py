@@ -547,12 +547,19 @@ def test_the_disk_cache_gives_the_same_setup_and_fit_and_survives_bad_files(tmp_
     # a file whose arrays do not fit the group is not taken
     bad = {**dict(np.load(files[0])), "x0": np.zeros(3)}
     assert E._from_cache(ek.get_group("632"), 7, bad) is None
-    # changed code: another key, so another file name
+    # changed code: another key, so another file name; its first file removes the old
+    monkeypatch.setenv("ESCHERKIT_CACHE_DIR", str(fresh))
     key = setup_cache.code_key()
     setup_cache.code_key.cache_clear()
     monkeypatch.setattr(setup_cache, "_FORMAT", setup_cache._FORMAT + 1)
-    assert setup_cache.code_key() != key
-    setup_cache.code_key.cache_clear()
+    try:
+        assert setup_cache.code_key() != key and setup_cache.load("632", 6) is None
+        E._setup.__wrapped__("632", 6)
+        names = sorted(f.name for f in fresh.glob("*.npz"))
+        assert len(names) == 2 and sum(key in n for n in names) == 1   # xx's old one left
+        assert setup_cache.load("632", 6) is not None
+    finally:
+        setup_cache.code_key.cache_clear()
 
 
 def test_processes_and_threads_give_the_same_fit_as_one_worker_from_cold_caches():

@@ -12,7 +12,8 @@ MB), and read back in a millisecond: the same arrays, so the same fit bit for bi
   ``~/.cache/escherkit``; ``ESCHERKIT_CACHE_DIR=off`` (or empty) turns the cache off.
 - **Which code**: a file's name holds a key of the escherkit files that make what it
   holds (``tile/``, ``groups/``, ``fit/escherize.py``) and of the numpy, SciPy and pymetis
-  versions: changed code or libraries read none of the old files.
+  versions: changed code or libraries read none of the old files (and a new file removes
+  its group's files of other keys).
 - **Safe**: files are read with ``allow_pickle=False`` (no code runs) and checked; one
   that is unreadable or does not fit is ignored and made anew.  Files are written to a
   temporary name and renamed, so a reader never sees half a file; a folder that cannot be
@@ -101,7 +102,6 @@ def store(group: str, resolution: int, arrays: dict) -> bool:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
         os.replace(tmp, path)
-        return True
     except OSError:
         if tmp is not None:
             try:
@@ -109,3 +109,11 @@ def store(group: str, resolution: int, arrays: dict) -> bool:
             except OSError:
                 pass
         return False
+    # the files an earlier version of the code kept for this group and resolution
+    for old in folder.glob(path.name.rsplit("-", 1)[0] + "-*.npz"):
+        if old != path:
+            try:
+                old.unlink()
+            except OSError:
+                pass
+    return True
