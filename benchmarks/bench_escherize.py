@@ -7,9 +7,10 @@ shape (``--group auto``) with the default settings and keeps the best valid tile
 Printed per target: the group chosen, its procrustes distance, validity, the time of the
 global stage (every group) and of the refinement; with ``--save`` also the saved tile's
 quality (slivers, texture stretch, and for pictures the colour error) and the time of
-saving.  Then the medians and a breakdown: meshing (once per process), global stage,
-refinement, and with ``--save`` the clean interior, the inverse (parameters), the
-picture map and the writing of the folder.
+saving.  Then the medians and a breakdown: meshing (once per process: made anew, and
+read from the disk cache, ``escherkit.fit.setup_cache``), global stage, refinement, and
+with ``--save`` the clean interior, the inverse (parameters), the picture map and the
+writing of the folder.
 
 Two references run in the same process:
 
@@ -47,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from escherkit.fit import setup_cache
 from escherkit.fit.escherize import (
     METHODS,
     FitConfig,
@@ -262,7 +264,35 @@ def _cpu_seconds() -> float:
     return time.process_time() + kids.ru_utime + kids.ru_stime
 
 
-def _summary(rows: list, meshing: float, args, commit: str | None):
+def _meshing(groups: list, cfg) -> tuple[float, float]:
+    """Seconds of every group's mesh, Tutte system, boundary space and ordering (once per
+    process): ``(made, read)``, made anew (the disk cache off) and read from the disk
+    cache (``fit.setup_cache``; made first where it has none).  ``_setup`` then holds
+    them for the rest of the run."""
+    names = [(get_group(g).name, cfg.resolution_for(g)) for g in groups]
+    saved = os.environ.get(setup_cache.CACHE_ENV)
+    with single_thread():
+        os.environ[setup_cache.CACHE_ENV] = "off"
+        try:
+            t0 = time.perf_counter()
+            for g, r in names:
+                _setup.__wrapped__(g, r)
+            made = time.perf_counter() - t0
+        finally:
+            if saved is None:
+                del os.environ[setup_cache.CACHE_ENV]
+            else:
+                os.environ[setup_cache.CACHE_ENV] = saved
+        for g, r in names:     # (stored where the cache has none)
+            if setup_cache.load(g, r) is None:
+                _setup.__wrapped__(g, r)
+        t0 = time.perf_counter()
+        for g, r in names:
+            _setup(g, r)
+        return made, time.perf_counter() - t0
+
+
+def _summary(rows: list, meshing: tuple, args, commit: str | None):
     med = statistics.median
     d = [r["distance"] for r in rows]
     print(f"median procrustes distance {med(d):.4f} (mean {np.mean(d):.4f}, max {max(d):.4f}); "
@@ -276,7 +306,8 @@ def _summary(rows: list, meshing: float, args, commit: str | None):
             f"{k} {med(r['save_parts'].get(k, 0.0) for r in rows):.2f}" for k in keys) + ")"
     print(f"breakdown (median wall s per target, {cfg_threads(args)} workers, "
           f"{parallel_mode(args.parallel, cfg_threads(args))}): meshing "
-          f"{meshing:.2f} (once per process), global stage "
+          f"{meshing[0]:.2f} made, {meshing[1]:.2f} from the disk cache (once per "
+          f"process), global stage "
           f"{med(r['global_s'] for r in rows):.2f}, refinement "
           f"{med(r['refine_s'] for r in rows):.2f} (exploration "
           f"{med(r['explore_s'] for r in rows):.2f}, finish {med(r['finish_s'] for r in rows):.2f}"
@@ -320,12 +351,7 @@ def main(argv=None) -> list[dict]:
     prev_cfg = previous[0].FitConfig(**kw) if previous is not None else None
     print(f"{len(targets)} targets from {folder.name}, groups: {', '.join(groups)}; "
           f"load average {_loadavg()} on {os.cpu_count()} cores")
-    # meshing: every group's mesh, Tutte system and null space, once per process
-    t0 = time.perf_counter()
-    with single_thread():
-        for g in groups:
-            _setup(get_group(g).name, cfg.resolution_for(g))
-    meshing = time.perf_counter() - t0
+    meshing = _meshing(groups, cfg)
     print(_header(previous is not None, bool(args.save)))
     rows = []
     for name, (path, P, picture) in targets.items():

@@ -221,6 +221,38 @@ def test_stretch_is_one_for_a_similarity_and_the_ratio_otherwise():
     assert s["mean"] == pytest.approx(5.0) and s["above_4"] == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("name", ["442", "632", "2222/hexagon", "*x"])
+def test_the_interior_rings_weighed_at_once_are_the_ring_by_ring_weights(name):
+    """The mean-value weights of every interior vertex computed at once are those of
+    the ring-by-ring computation, bit for bit; a ring that meets a neighbour twice (two
+    neighbours at one point) is left to the ring-by-ring solve, which merges them."""
+    from escherkit.tile.embedding import tutte_system
+    from escherkit.tile.inverse import _interior_mvc, _mvc
+
+    g = ek.get_group(name)
+    mesh = ek.make_mesh(g, 9)
+    with torch.no_grad():
+        V = ek.OrbifoldTutte(mesh, g)(ek.random_theta(mesh, 1.5, 2)).numpy()
+    s = tutte_system(mesh, g)
+    ptr, dst = s._out_ptr, mesh.edges[:, 1]
+    w, done = _interior_mvc(V, mesh.edges, ptr, s.roles.interior)
+    assert done.all()
+    for i in s.roles.interior:
+        out = np.arange(ptr[i], ptr[i + 1])
+        assert np.array_equal(w[out], _mvc(V[i], V[dst[out]]))
+    # two stars: the first's six neighbours distinct, the second's two of them at one
+    # point (its vertex 11 where 10 is)
+    ang = np.arange(6) * np.pi / 3
+    ring = np.c_[np.cos(ang), np.sin(ang)]
+    P = np.concatenate([[[0.0, 0.0]], ring, [[5.0, 0.0]], ring + [5.0, 0.0]])
+    P[11] = P[10]
+    edges = np.array([(0, j) for j in range(1, 7)] + [(7, j) for j in range(8, 14)])
+    w, done = _interior_mvc(P, edges, np.array([0, 6, 6, 6, 6, 6, 6, 6, 12]),
+                            np.array([0, 7]))
+    assert done.tolist() == [True, False]
+    np.testing.assert_allclose(w[:6], 2 * np.tan(np.pi / 6))   # a regular star
+
+
 @pytest.mark.parametrize("name", ["o", "xx", "**", "*x", "o/hexagon"])
 @pytest.mark.parametrize("weight_range", [(0.05, 0.95), (0.005, 0.995)])
 def test_the_balanced_inverse_reproduces_the_tile(name, weight_range):

@@ -47,6 +47,41 @@ def _mvc(center: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return w
 
 
+def _interior_mvc(V: np.ndarray, edges: np.ndarray, ptr: np.ndarray, interior: np.ndarray):
+    """:func:`_mvc` of every interior vertex among its neighbours at once: returns
+    ``(w, done)``, ``w`` (E,) holding the weights of the out-edges of the vertices
+    ``done`` (bool per entry of ``interior``: False where two neighbours coincide within
+    rounding, left to the ring-by-ring solve).  The same arithmetic as :func:`_mvc`, per
+    ring, so the same weights."""
+    counts = ptr[interior + 1] - ptr[interior]
+    e = np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in interior]) if len(interior) \
+        else np.zeros(0, dtype=np.int64)
+    ring = np.repeat(np.arange(len(interior)), counts)
+    d = V[edges[e, 1]] - V[edges[e, 0]]
+    r = np.linalg.norm(d, axis=1)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    order = np.lexsort((ang, ring))                         # each ring by angle
+    a, first = ang[order], np.concatenate([[0], np.cumsum(counts)[:-1]])
+    last = first + counts - 1
+    nxt = np.arange(len(a)) + 1
+    nxt[last] = first
+    gaps = a[nxt] - a
+    gaps[last] = (a[first] + 2 * np.pi) - a[last]
+    prev = np.arange(len(a)) - 1
+    prev[first] = last
+    q = V[edges[e, 1]][order]
+    keys = np.round(q / _EPS).astype(np.int64)
+    same = np.all(keys == keys[nxt], axis=1)                 # a neighbour met twice
+    done = ~np.logical_or.reduceat(same, first) if len(a) else np.zeros(0, dtype=bool)
+    bad = (gaps >= np.pi - 1e-12) & np.repeat(done, counts)
+    if bad.any():
+        raise ValueError("vertex is not strictly inside its neighbours: the tile is not valid")
+    t = np.tan(gaps / 2)
+    w = np.zeros(len(edges))
+    w[e[order]] = (t + t[prev]) / r[order]
+    return w, done
+
+
 def reproducing_weights(system, V) -> tuple[np.ndarray, list[np.ndarray]]:
     """Positive directed-edge weights (E,) for which positions V (n,2) solve ``system``.
 
@@ -81,8 +116,14 @@ def reproducing_weights(system, V) -> tuple[np.ndarray, list[np.ndarray]]:
         w[ids] = acc[ids]
         groups.append(ids)
 
-    for i in roles.interior:
-        solve_ring(V[i], [(out(i), V[dst[out(i)]])])
+    wi, done = _interior_mvc(V, mesh.edges, ptr, roles.interior)
+    for i, ok in zip(roles.interior, done):
+        if ok:
+            ids = out(i)
+            w[ids] = wi[ids]
+            groups.append(ids)
+        else:
+            solve_ring(V[i], [(out(i), V[dst[out(i)]])])
     for a, b, g in zip(roles.pair_a, roles.pair_b, roles.pair_g):
         gi = iso.inverse(g)
         solve_ring(V[a], [(out(a), V[dst[out(a)]]), (out(b), iso.apply(gi, V[dst[out(b)]]))])
