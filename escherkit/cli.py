@@ -175,7 +175,7 @@ def _add_sweep(sub) -> None:
                    "storage: runs work on their node and send their files back to --out")
 
 
-def _config_from(args, guidance: dict):
+def _config_from(args, guidance: dict, check_files: bool = True):
 
     # the raster loop fits one group; escherize's "auto" (outline fit only) stands for the
     # loop's usual group there
@@ -190,7 +190,7 @@ def _config_from(args, guidance: dict):
         internal_symmetry=getattr(args, "internal_symmetry", False),
         augment=guidance["kind"] != "image",
         lattice=(not args.fixed_lattice) if args.command == "escherize" else args.lattice,
-        weight_range=list(args.weight_range),
+        weight_range=list(args.weight_range), check_files=check_files,
     )
 
 
@@ -307,8 +307,9 @@ def _main(args) -> int:
                                       else args.mesh_resolution)
             try:
 
-                resolve_device(_config_from(shared, {"kind": "image",
-                                                     "target": args.target}).device)
+                # (the target itself is read by the fit, which takes outlines too)
+                resolve_device(_config_from(shared, {"kind": "image", "target": args.target},
+                                            check_files=False).device)
             except BAD_INPUT as err:
                 return _error(err)
             return _escherize_claimed(args)

@@ -154,7 +154,14 @@ def test_bad_targets_are_one_line_errors(tmp_path, capsys):
     _one_line_error(capsys, "expected a PNG, JPEG or WebP picture", "notes.png")
     assert main(["escherize", "--target", str(tmp_path / "nowhere.png"), "--out",
                  str(tmp_path / "x"), *TINY]) == 2
-    _one_line_error(capsys, "existing image file", "nowhere.png")
+    _one_line_error(capsys, "existing picture file", "nowhere.png")
+    # the fit takes outlines too: a missing text file or a folder is named as such
+    assert main(["escherize", "--target", str(tmp_path / "nowhere.txt"), "--out",
+                 str(tmp_path / "x"), *TINY]) == 2
+    _one_line_error(capsys, "SVG or polygon text file", "no such file")
+    assert main(["escherize", "--target", str(tmp_path), "--out", str(tmp_path / "x"),
+                 *TINY]) == 2
+    _one_line_error(capsys, "polygon .txt file", "got a folder")
     from PIL import Image
 
     Image.new("L", (1, 1), 0).save(tmp_path / "dot.png")

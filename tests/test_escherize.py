@@ -160,7 +160,7 @@ def test_escherize_command_bad_target_is_a_clear_error(tmp_path, capsys):
     assert main(["escherize", "--target", str(tmp_path / "none.svg"), "--out",
                  str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "none.svg" in err and "existing" in err and "Traceback" not in err
+    assert "none.svg" in err and "no such file" in err and "SVG" in err and "Traceback" not in err
     assert main(["escherize", "--target", "bird", "--group", "*632", "--out",
                  str(tmp_path / "o")]) == 2
     assert "only mirrors" in capsys.readouterr().err

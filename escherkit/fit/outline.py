@@ -509,6 +509,9 @@ def load_outline(target) -> np.ndarray:
                              f"SVG or polygon text file, or a shipped target name "
                              f"({', '.join(target_names())}); no such file")
         path = target_path(target)
+    if path.is_dir():
+        raise ValueError(f"target {str(path)!r}: expected a picture (.png, .jpg, .webp), an "
+                         f".svg or a polygon .txt file, got a folder")
     suffix = path.suffix.lower()
     if suffix in PICTURE_SUFFIXES:
         return picture_outline(load_picture(path))
