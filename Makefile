@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 TORCH       ?= 2.13.0
 TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 
-.PHONY: setup test lint demo reports bench clean clean-notebooks
+.PHONY: setup bytecode test lint demo reports bench clean clean-notebooks
 
 $(STAMP): pyproject.toml setup.py
 	@echo "== set-up in $(VENV): pip, torch, then escherkit[dev] (a few minutes on a fresh machine)"
@@ -47,23 +47,29 @@ setup: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-test: $(STAMP) lint
+# escherkit's own modules compiled to bytecode, the files changed since compiled again: a
+# Python that may not write it (PYTHONDONTWRITEBYTECODE set, as on some CI machines)
+# would otherwise compile every module at every start (0.3 s of each command)
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q escherkit >/dev/null
+
+test: $(STAMP) lint bytecode
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
 # the offline generation report (the demo profile: notebook 04), into reports/demo/
 # (ignored by git); it ends by naming the HTML to open
-demo: $(STAMP)
+demo: $(STAMP) bytecode
 	$(PY) -m escherkit.reports demo
 
 # every notebook at published sizes, into reports/ (updates its index and figures)
-reports: $(STAMP)
+reports: $(STAMP) bytecode
 	$(PY) -m escherkit.reports full
 
 # strip outputs and editor metadata from the source notebooks (after JupyterLab saved them)
 clean-notebooks: $(STAMP)
 	$(PY) -m escherkit.nbclean notebooks/[0-9][0-9]_*.ipynb
 
-bench: $(STAMP)
+bench: $(STAMP) bytecode
 	$(PY) benchmarks/bench_embedding.py
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_tiling.py

@@ -34,7 +34,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.special import expit
 
 from ..fit.optimize import OptimizeConfig, TileOptimizer, legacy_config, save_result
 from ..fit.runs import load_run
@@ -429,6 +428,8 @@ class TileShaper:
     def _weight_chain(self, Jw, theta, potential) -> np.ndarray:
         """``dV/dw`` (rows, E) -> ``dV/d(theta, potential)`` for the embedding's weights
         (see :meth:`~escherkit.OrbifoldTutte.weights`)."""
+        from scipy.special import expit  # (here: scipy.special is 45 ms of an import)
+
         sig = expit(theta)
         ds = self._span * sig * (1.0 - sig)
         lap = self.embedding.laplacian
