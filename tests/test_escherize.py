@@ -544,6 +544,10 @@ def test_the_disk_cache_gives_the_same_setup_and_fit_and_survives_bad_files(tmp_
     monkeypatch.setenv("ESCHERKIT_CACHE_DIR", "off")       # off: nothing read or written
     assert setup_cache.cache_dir() is None and setup_cache.load("632", 7) is None
     assert setup_cache.store("632", 7, {"N": np.zeros(2)}) is False
+    monkeypatch.setenv("ESCHERKIT_CACHE_DIR", str(tmp_path / "big"))   # too large: not kept
+    big = np.zeros(setup_cache.MAX_BYTES // 8 + 1)
+    assert setup_cache.store("632", 7, {"N": big}) is False
+    assert setup_cache.store("632", 7, {"N": big[:8]}) is True
     # a file whose arrays do not fit the group is not taken
     bad = {**dict(np.load(files[0])), "x0": np.zeros(3)}
     assert E._from_cache(ek.get_group("632"), 7, bad) is None

@@ -6,7 +6,8 @@ mesh.make_mesh`), the affine space of tileable boundaries (its null space, an SV
 the fill-reducing ordering of the Tutte system (METIS and minimum degree, each tried by
 a factorisation).  They depend only on the group, the resolution and the code, so they
 are kept on disk after the first time, one ``.npz`` per group and resolution (about 0.1
-MB), and read back in a millisecond: the same arrays, so the same fit bit for bit.
+MB at the fit's resolutions; none above :data:`MAX_BYTES`), and read back in a
+millisecond: the same arrays, so the same fit bit for bit.
 
 - **Where**: ``$ESCHERKIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/escherkit``, else
   ``~/.cache/escherkit``; ``ESCHERKIT_CACHE_DIR=off`` (or empty) turns the cache off.
@@ -88,11 +89,17 @@ def load(group: str, resolution: int) -> dict | None:
         return None   # absent, truncated, not an npz
 
 
+MAX_BYTES = 32 * 2 ** 20
+"""A setup larger than this is not kept (the boundary space of a very fine mesh: at mesh
+resolution 256 one group's would be about 30 MB)."""
+
+
 def store(group: str, resolution: int, arrays: dict) -> bool:
     """Keep ``arrays`` (name -> ndarray) for ``group`` at ``resolution``: written under a
-    temporary name and renamed.  False where the folder cannot be written (no error)."""
+    temporary name and renamed.  False where the folder cannot be written (no error) or
+    the arrays hold more than :data:`MAX_BYTES`."""
     folder = cache_dir()
-    if folder is None:
+    if folder is None or sum(np.asarray(a).nbytes for a in arrays.values()) > MAX_BYTES:
         return False
     path = _path(folder, group, resolution)
     tmp = None
