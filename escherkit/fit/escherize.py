@@ -639,11 +639,10 @@ def _in_unit_frame(target: np.ndarray) -> np.ndarray:
     k = math.floor(math.log2(float((hi - lo).max())))
     q = 2.0 ** k                                 # extent / q in [1, 2)
     centre = np.round(0.5 * (lo + hi) / (2 * q)) * (2 * q)
-    if k in (-1, 0):
-        if not centre.any():
-            return target
-        return target - centre
-    return (target - centre) * 2.0 ** -k
+    scale = 1.0 if k in (-1, 0) else 2.0 ** -k
+    if scale == 1.0 and not centre.any():
+        return target
+    return (target - centre) * scale
 
 
 def _target_sampling(target: np.ndarray, n: int = 120):

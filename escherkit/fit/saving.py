@@ -25,10 +25,9 @@ its interior is whatever the boundary's weights left (fans of slivers).  Saving 
    :data:`STRETCH_GOAL` (:data:`PULL`); the texture is the picture itself, cropped to
    what the map covers and padded to a square (outside the figure its nearest colour),
    at its own resolution, colour or grey; ``mesh.obj``'s ``vt`` index it.  Outline
-   targets (SVG, text, arrays) keep a flat texture, on texture coordinates made the same
-   way (:func:`carry_outline`: the tile mapped into the square around the target outline),
-   so the map is as little stretched as a picture's and a texture drawn over the target
-   lands on the tile.
+   targets (SVG, text, arrays) keep a flat texture, on texture coordinates that are the
+   tile laid on the target by that similarity (:func:`carry_outline`: no stretch, and a
+   texture drawn over the target lands on the tile).
 4. **Measured** (:mod:`escherkit.tile.quality`): slivers, texture stretch, the share of
    area stretched beyond 4:1, the colour error; in result.json and returned.
 """
@@ -197,40 +196,24 @@ def _picture_map(mesh, tile, start, goal, scale, pull=None):
             return px
 
 
-def _target_map(mesh, tile: np.ndarray, outline: np.ndarray, n: int, pull):
-    """``(points (n, 2), align)``: the tile mapped into the target's frame (where its
-    outline ``outline`` lies), as :func:`carry_picture` describes, before any crop."""
-    loop = mesh.boundary_loop
-    align = procrustes_align(tile[loop], outline, n)
-    R = _rotation(align["rotation"]) * align["scale"]
-    start = tile @ R.T + align["translation"]
-    goal = _boundary_goals(tile[loop], outline, align, n)
-    return _picture_map(mesh, tile, start, goal, align["scale"], pull), align
-
-
 def carry_outline(mesh, tile: np.ndarray, outline: np.ndarray, n: int = 120,
-                  margin: float = 0.02, pull: float | None = 0.0):
+                  margin: float = 0.02):
     """Texture coordinates for an outline target: returns ``(uv (n, 2), align)``.
 
     The tile is put into the target's own frame by the similarity that lays its outline
     best onto the target's (:func:`~escherkit.fit.outline.procrustes_align`), and ``uv``
     is the tile there, in the square around the target outline ``outline`` (m, 2) with
-    ``margin`` of its side on every edge: no stretch at all (a similarity), and a texture
-    drawn over the target (the square's lower-left corner at uv (0, 0)) lands on the
-    tile, off by no more than the fit's distance.  ``pull`` > 0 (or None: the strongest
-    that meets :data:`STRETCH_GOAL`) also draws the boundary onto the target's outline as
-    :func:`carry_picture` does, at some stretch.  ``align["square"]`` is ``(x0, y0,
-    side)``: uv = (p - (x0, y0)) / side."""
-    pts, align = _target_map(mesh, tile, outline, n, pull)
-    lo, hi = outline.min(axis=0), outline.max(axis=0)
+    ``margin`` of its side on every edge (grown where the tile runs past it): no stretch
+    at all (a similarity), and a texture drawn over the target (the square's lower-left
+    corner at uv (0, 0)) lands on the tile, off by no more than the fit's distance.
+    ``align["square"]`` is ``(x0, y0, side)``: uv = (p - (x0, y0)) / side."""
+    align = procrustes_align(tile[mesh.boundary_loop], outline, n)
+    pts = tile @ (_rotation(align["rotation"]) * align["scale"]).T + align["translation"]
+    lo = np.minimum(outline.min(axis=0), pts.min(axis=0))
+    hi = np.maximum(outline.max(axis=0), pts.max(axis=0))
     side = float((hi - lo).max()) * (1 + 2 * margin)
     corner = 0.5 * (lo + hi) - 0.5 * side
-    # the map may run a little past the outline (a vertex between two boundary goals):
-    # the square grows to hold it, so that uv stays in [0, 1]
-    lo2, hi2 = np.minimum(pts.min(axis=0), corner), np.maximum(pts.max(axis=0), corner + side)
-    side = float((hi2 - lo2).max())
-    corner = 0.5 * (lo2 + hi2) - 0.5 * side
-    uv = np.clip((pts - corner) / side, 0.0, 1.0)
+    uv = np.clip((pts - corner) / side, 0.0, 1.0)   # (the clip: rounding only)
     return uv, {**align, "square": (float(corner[0]), float(corner[1]), side)}
 
 
@@ -253,7 +236,12 @@ def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
     one fixed pull of the boundary onto the picture's outline (default: the strongest
     that meets :data:`STRETCH_GOAL`).
     """
-    px, align = _target_map(mesh, tile, outline, n, pull)
+    loop = mesh.boundary_loop
+    align = procrustes_align(tile[loop], outline, n)
+    R = _rotation(align["rotation"]) * align["scale"]
+    start = tile @ R.T + align["translation"]
+    goal = _boundary_goals(tile[loop], outline, align, n)
+    px = _picture_map(mesh, tile, start, goal, align["scale"], pull)
     # the square crop around the map, in pixel rows/columns (y up -> row = -y)
     cols, rows = px[:, 0], -px[:, 1]
     c0, c1 = math.floor(cols.min()) - margin, math.ceil(cols.max()) + margin
@@ -324,7 +312,7 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     else:
         texture = np.full((1, texture_size, texture_size), grey, dtype=np.float32)
         if outline is not None:  # an outline target: its frame's uv (a texture drawn on it)
-            uv, align = carry_outline(mesh, V, np.asarray(outline, dtype=np.float64))
+            uv, _ = carry_outline(mesh, V, np.asarray(outline, dtype=np.float64))
             mesh = _with_uv(mesh, uv)
     seconds["map"] = time.perf_counter() - t2
     quality.update(mesh_quality(mesh, V, mesh.uv, texture.shape[1:]))

@@ -941,20 +941,17 @@ def window_copies(group: GroupSpec, V: np.ndarray, phi: float, extent, rings=Non
     the window ``extent`` of the shown frame), at most ``MAX_COPIES`` (else a ValueError
     that suggests ``advice``)."""
     if rings is None:
-        cover = cells_to_cover(group, V, extent, phi)
-        copies = group.copies_per_cell * (2 * cover[0] + 1) * (2 * cover[1] + 1)
-        if copies > MAX_COPIES:
-            raise ValueError(f"the window needs {2 * cover[0] + 1} x {2 * cover[1] + 1} "
-                             f"lattice cells, {copies} copies of the tile (at most "
-                             f"{MAX_COPIES}): choose {advice}")
-        return tile_copies(group, V, cover)
-    if isinstance(rings, bool) or not isinstance(rings, (int, np.integer)) or rings < 0:
+        ri, rj = cells_to_cover(group, V, extent, phi)
+    elif isinstance(rings, bool) or not isinstance(rings, (int, np.integer)) or rings < 0:
         raise ValueError(f"rings: expected an int >= 0, got {rings!r}")
-    copies = group.copies_per_cell * (2 * int(rings) + 1) ** 2
+    else:
+        ri = rj = int(rings)
+    copies = group.copies_per_cell * (2 * ri + 1) * (2 * rj + 1)
     if copies > MAX_COPIES:
-        raise ValueError(f"the window needs {rings} rings of lattice cells, {copies} copies "
-                         f"of the tile (at most {MAX_COPIES}): choose {advice}")
-    return tile_copies(group, V, rings)
+        raise ValueError(f"the window needs {2 * ri + 1} x {2 * rj + 1} lattice cells, "
+                         f"{copies} copies of the tile (at most {MAX_COPIES}): choose "
+                         f"{advice}")
+    return tile_copies(group, V, (ri, rj))
 
 
 def _tile_channels(tile: TileImage, width: float, outline: bool, tinted: bool):

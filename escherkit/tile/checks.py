@@ -58,7 +58,8 @@ def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):
     L = group.lattice
     cells = [group._reduce(g, L, c) for g in group.cell_isometries]
     ij = np.array([(i, j) for i in range(-ri, ri + 1) for j in range(-rj, rj + 1)])
-    ij = ij[np.argsort(np.abs(ij).max(axis=1) * 1000 + np.abs(ij).sum(axis=1), kind="stable")]
+    # ring by ring (then by taxicab distance), however many rings
+    ij = ij[np.lexsort((np.abs(ij).sum(axis=1), np.abs(ij).max(axis=1)))]
     out = []
     for shift in ij @ L:
         for g in cells:
