@@ -26,42 +26,58 @@ DeprecationWarning.
 """
 
 from . import _moved
-from .experiments import metrics
-from .experiments.sweep import load_metrics, sweep
-from .fit.optimize import OptimizeConfig, OptimizeResult, TileOptimizer, optimize
-from .fit.runs import Run, load_run
-from .groups import (
-    GroupSpec,
-    deform_group,
-    get_group,
-    group_names,
-    lattice_kind,
-    lattice_matrix,
-    lattice_params_from_matrix,
-    n_lattice_params,
-)
-from .pictures.tiling import colour_copies, plot_tile, plot_tiling, tiling_image
-from .studio.editor import TileEditor
-from .tile.checks import TileReport, check_tile, signed_areas, tile_copies, tiling_overlap_gap
-from .tile.embedding import (
-    OrbifoldTutte,
-    TutteSystem,
-    random_theta,
-    theta_from_weights,
-    weights_from_theta,
-)
-from .tile.mesh import TileMesh, make_mesh
+
+# ``ek.<name>`` -> (module, attribute; None: the module itself).  Each is imported on
+# first use (PEP 562), so that ``import escherkit`` and a command that needs only numpy
+# and SciPy (escherize, groups, --help) never import torch (about 2 s here); a name is
+# bound on the package once read, as a plain import would bind it.
+_LAZY = {
+    "metrics": ("experiments.metrics", None),
+    "load_metrics": ("experiments.sweep", "load_metrics"),
+    "sweep": ("experiments.sweep", "sweep"),
+    **{n: ("fit.optimize", n) for n in
+       ("OptimizeConfig", "OptimizeResult", "TileOptimizer", "optimize")},
+    **{n: ("fit.runs", n) for n in ("Run", "load_run")},
+    **{n: ("groups", n) for n in
+       ("GroupSpec", "deform_group", "get_group", "group_names", "lattice_kind",
+        "lattice_matrix", "lattice_params_from_matrix", "n_lattice_params")},
+    **{n: ("pictures.tiling", n) for n in
+       ("colour_copies", "plot_tile", "plot_tiling", "tiling_image")},
+    "TileEditor": ("studio.editor", "TileEditor"),
+    **{n: ("tile.checks", n) for n in
+       ("TileReport", "check_tile", "signed_areas", "tile_copies", "tiling_overlap_gap")},
+    **{n: ("tile.embedding", n) for n in
+       ("OrbifoldTutte", "TutteSystem", "random_theta", "theta_from_weights",
+        "weights_from_theta")},
+    **{n: ("tile.mesh", n) for n in ("TileMesh", "make_mesh")},
+}
+
+_WINGS = ("data", "experiments", "fit", "groups", "guidance", "io", "pictures", "render",
+          "studio", "tile")
+"""The subpackages: ``ek.tile``, ``ek.fit``, ... import on first use too."""
 
 _moved.install(__name__)
 
 
 def __getattr__(name):
-    """``ek.checks``, ``ek.embedding``, ...: the old flat modules, for one release (warns)."""
-    if name in _moved.MOVED:
-        import importlib
+    """``ek.<public name>``, imported on first use; ``ek.checks``, ``ek.embedding``, ...:
+    the old flat modules, for one release (warns)."""
+    import importlib
 
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = importlib.import_module(f"{__name__}.{module}")
+        if attr is not None:
+            value = getattr(value, attr)
+        globals()[name] = value
+        return value
+    if name in _moved.MOVED or name in _WINGS:
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY) | set(_WINGS))
 
 __version__ = "0.1.0"
 

@@ -273,7 +273,7 @@ def test_gradient_with_nested_dissection(name):
 def test_auto_ordering_picks_nested_dissection_where_it_saves_work():
     """The choice follows the multiply-adds of the candidates' LU at the fixed reference
     weights, so it never depends on the first solve."""
-    from escherkit.tile.embedding import METIS_GAIN, _lu_multiply_adds, _lu_ordered
+    from escherkit.tile.tutte import METIS_GAIN, _lu_multiply_adds, _lu_ordered
     mesh = ek.make_mesh("4*2", 60)
     costs = {}
     for ordering in ("mmd", "metis"):
@@ -313,7 +313,7 @@ def test_large_systems_run_blas_on_one_thread(monkeypatch):
     """Above SERIAL_BLAS_MIN unknowns SuperLU's BLAS runs on one thread (restored after);
     the answer is the same as with the BLAS left alone."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    from escherkit.tile import embedding
+    from escherkit.tile import tutte as embedding
 
     def blas_threads():
         return [d["num_threads"] for d in threadpoolctl.threadpool_info()

@@ -3,7 +3,8 @@ by ``make_targets.py``, shipped names) and colour pictures in ``pictures/`` (a T
 graphic under CC BY 4.0, see ``pictures/LICENSE.md``; ``PICTURES_DIR / "tropical_fish.png"``).
 
 The one resolver of shipped target names: :func:`target_names` and :func:`target_path`
-(the guidance, the outline loader and the configs all ask here).
+(the guidance, the outline loader and the configs all ask here), and the one reader of a
+target picture, :func:`escherkit.data.picture.load_picture` (numpy and PIL, no torch).
 """
 
 from __future__ import annotations

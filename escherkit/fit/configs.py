@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..tile.embedding import weight_range_bounds
+from ..tile.tutte import weight_range_bounds
 
 __all__ = ["check_bool", "check_choice", "check_int", "check_number", "check_weight_range",
            "config_dict"]

@@ -73,6 +73,7 @@ import dataclasses
 import functools
 import math
 import os
+import sys
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -81,20 +82,19 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import shapely
-import torch
 from threadpoolctl import threadpool_limits
 
 from ..groups import GroupSpec, get_group, group_names
-from ..groups.lattice import lattice_kind, lattice_matrix, n_lattice_params
+from ..groups.lattice import lattice_kind, n_lattice_params
 from ..tile.bounds import MAX_EXTENT_RATIO
 from ..tile.checks import check_tile
-from ..tile.embedding import (
+from ..tile.mesh import TileMesh, _shape_corners, make_mesh
+from ..tile.tutte import (
     circulation_matrix,
     smooth_abs_width,
     tutte_system,
     weight_range_bounds,
 )
-from ..tile.mesh import TileMesh, _shape_corners, make_mesh
 from . import setup_cache
 from .boundary import _is_simple, lattice_gradient, lattice_map, refine_boundary
 from .configs import check_bool, check_int, check_number, check_weight_range, config_dict
@@ -265,7 +265,7 @@ class FitResult:
 
     @property
     def A(self) -> np.ndarray:
-        return lattice_matrix(self.group, torch.as_tensor(self.lattice_params)).numpy()
+        return lattice_map(lattice_kind(self.group), self.lattice_params)
 
     @property
     def tile(self) -> np.ndarray:
@@ -857,17 +857,20 @@ def _match_vertices(space: BoundarySpace, kind: str, Wd: np.ndarray, s: Start, R
 # -------------------------------------------------------------------------- refinement
 @contextlib.contextmanager
 def single_thread():
-    """Run torch and the BLAS on one thread inside: the arrays here are small (thousands
-    of entries) and intra-op threads only add synchronisation, which costs milliseconds
-    per op (10x the work) on a busy machine (a 70 x 128 SVD took 0.5 s with two busy
-    BLAS threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    """Run the BLAS (and torch, where it is imported: the fit itself does not need it) on
+    one thread inside: the arrays here are small (thousands of entries) and intra-op
+    threads only add synchronisation, which costs milliseconds per op (10x the work) on a
+    busy machine (a 70 x 128 SVD took 0.5 s with two busy BLAS threads)."""
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    if threads is not None:
+        torch.set_num_threads(1)
     try:
         with threadpool_limits(1, user_api="blas"):
             yield
     finally:
-        torch.set_num_threads(threads)
+        if threads is not None:
+            torch.set_num_threads(threads)
 
 
 def fit_group(target, group: str, config: FitConfig | None = None) -> FitResult:

@@ -26,14 +26,18 @@ the quadrature error of ``n`` points (benchmarks/bench_escherize.py prints it).
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from ..data import target_names, target_path
-from ..guidance.image_target import MAX_TARGET_SIDE, Picture, load_picture
+from ..data.picture import MAX_TARGET_SIDE, Picture, load_picture
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "PICTURE_SUFFIXES", "as_outline", "best_phase", "canonical_start", "load_outline",
@@ -95,7 +99,8 @@ def resample_closed(P, n: int, phase: float = 0.0):
     if not isinstance(n, (int, np.integer)) or n < 3:
         raise ValueError(f"n: expected an int >= 3, got {n!r}")
     phase = float(phase) % n
-    if isinstance(P, torch.Tensor):
+    torch = sys.modules.get("torch")  # (a tensor exists only where torch is imported)
+    if torch is not None and isinstance(P, torch.Tensor):
         seg = torch.roll(P, -1, dims=0) - P
         length = torch.sqrt((seg ** 2).sum(1) + 1e-30)
         cum = torch.cat([length.new_zeros(1), torch.cumsum(length, 0)])

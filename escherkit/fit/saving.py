@@ -44,8 +44,8 @@ import numpy as np
 import torch
 
 from ..data import target_path
+from ..data.picture import Picture, load_picture
 from ..groups import GroupSpec, get_group
-from ..guidance.image_target import Picture, load_picture
 from ..io.runfolder import RunLock, refuse_existing_run
 from ..tile.checks import TileReport, check_tile
 from ..tile.embedding import OrbifoldTutte

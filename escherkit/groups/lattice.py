@@ -23,11 +23,15 @@ the same weights, so a deformed tile costs no new solve: ``emb(theta) @ A.T``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from .registry import get_group
 from .spec import GroupSpec
+
+if TYPE_CHECKING:  # torch is imported where a lattice map is made, not with the groups
+    import torch
 
 KINDS = ("similarity", "stretch", "none")
 
@@ -78,6 +82,8 @@ def lattice_matrix(group: GroupSpec | str, params=None) -> torch.Tensor:
     ValueError
         For ``params`` of the wrong length (the message gives the expected one).
     """
+    import torch  # (here, not at the top: the groups import without torch)
+
     kind = lattice_kind(group)
     n = _N_PARAMS[kind]
     if params is None:
@@ -108,6 +114,8 @@ def lattice_params_from_matrix(group: GroupSpec | str, A) -> torch.Tensor:
         When ``A`` is not of the group's form (upper triangular with det 1, diagonal with
         det 1, or the identity).
     """
+    import torch
+
     A = (A.detach().cpu().to(torch.float64) if hasattr(A, "detach")
          else torch.tensor(np.array(A, dtype=np.float64)))
     kind = lattice_kind(group)

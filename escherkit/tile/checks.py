@@ -22,8 +22,8 @@ from .bounds import (  # min_area_ratio, representable_margin: their old home wa
     signed_areas,
     triangle_angles,
 )
-from .embedding import tutte_system
 from .mesh import TileMesh
+from .tutte import tutte_system
 
 
 def tile_copies(group: GroupSpec | str, V=None, rings: int = 1):

@@ -12,7 +12,7 @@ import scipy.sparse as sp
 
 from ..groups import isometry as iso
 from .bounds import as_numpy
-from .embedding import (
+from .tutte import (
     WEIGHT_RANGE,
     circulation_matrix,
     smooth_abs_width,
