@@ -43,7 +43,7 @@ def naive_tiling(mesh, V, texture, group, size: int) -> np.ndarray:
     tints = T.copy_colours(maps)
     tile = T.render_tile_image(mesh, V, texture, ppu)
     h, w = tile.shape
-    stack = torch.cat([tile.colour, tile.alpha])[None]
+    stack = torch.from_numpy(np.concatenate([tile.colour, tile.alpha]))[None]
     xs = torch.arange(size, dtype=torch.float32) + 0.5
     num, weight = torch.zeros(3, size, size), torch.zeros(1, size, size)
     for g, tint in zip(maps, tints):

@@ -11,13 +11,14 @@ import sys
 import threading
 from pathlib import Path
 
-from .experiments.sweep import RESULTS, sweep
+# numpy and SciPy only here: the escherize command, groups, --help and every check of the
+# arguments run without torch (its import takes about 2 s); the commands that need it
+# (generate, the render loop, render-tiling, sweep) import their part where they start
+from .data.picture import load_picture
+from .fit.configs import OptimizeConfig, legacy_config
 from .fit.escherize import FitConfig, escherize_groups, is_picture, save_fit, shape_groups
-from .fit.optimize import OptimizeConfig, legacy_config, optimize, resolve_device
 from .fit.outline import load_outline, picture_outline
-from .fit.runs import load_run
 from .groups import get_group, group_names
-from .guidance.image_target import load_picture
 from .io.runfolder import claim_run_dir, refuse_existing_run
 from .pictures.export import save_png
 from .pictures.tiling import COLOURINGS, tiling_image
@@ -246,9 +247,9 @@ def run() -> None:
     """The ``escherkit`` command (and ``python -m escherkit``): :func:`main`, with the
     garbage collector told that what is loaded by then stays (``gc.freeze``, before and
     after): its full collections, during the run and at the interpreter's exit, then skip
-    the half million objects torch and the other imports made.  That saves 0.5-0.7 s of
-    every command (most of it the exit's collections); no object is kept that would
-    otherwise be freed before the process ends."""
+    the objects the imports made (half a million where torch is imported: 0.5-0.7 s of
+    such a command, most of it the exit's collections; tens of thousands without it); no
+    object is kept that would otherwise be freed before the process ends."""
     gc.freeze()
     code = main()
     gc.freeze()
@@ -306,10 +307,13 @@ def _main(args) -> int:
             shared.mesh_resolution = (24 if args.mesh_resolution is None
                                       else args.mesh_resolution)
             try:
-
                 # (the target itself is read by the fit, which takes outlines too)
-                resolve_device(_config_from(shared, {"kind": "image", "target": args.target},
-                                            check_files=False).device)
+                device = _config_from(shared, {"kind": "image", "target": args.target},
+                                      check_files=False).device
+                if device not in ("auto", "cpu"):  # the fit runs on the CPU; a named
+                    from .fit.optimize import resolve_device  # device must still exist
+
+                    resolve_device(device)
             except BAD_INPUT as err:
                 return _error(err)
             return _escherize_claimed(args)
@@ -325,6 +329,8 @@ def _main(args) -> int:
         return 2
     try:
         config = _config_from(args, spec)
+        from .fit.optimize import optimize
+
         result = optimize(config, out_dir=args.out, resume=args.resume,
                           overwrite=args.overwrite)
     except BAD_INPUT as err:
@@ -442,6 +448,7 @@ def _picture_size(text: str) -> tuple[int, int]:
 
 
 def _render_tiling(args) -> int:
+    from .fit.runs import load_run
 
     H, W = _picture_size(args.size)
     if args.colouring not in COLOURINGS:
@@ -454,9 +461,7 @@ def _render_tiling(args) -> int:
     out = Path(args.out) if args.out else run.run_dir / name
     if not out.parent.is_dir():
         raise ValueError(f"--out: expected a file in an existing folder, got {str(out)!r}")
-    import torch
-
-    img = tiling_image(run.mesh, run.V, torch.from_numpy(run.texture), run.group, phi=run.phi,
+    img = tiling_image(run.mesh, run.V, run.texture, run.group, phi=run.phi,
                        size=(H, W), colouring=args.colouring, cells=args.cells,
                        cell_size=args.cell_size)
     save_png(out, img)
@@ -465,6 +470,7 @@ def _render_tiling(args) -> int:
 
 
 def _sweep(args) -> int:
+    from .experiments.sweep import RESULTS, sweep
 
     try:
         df = sweep(args.spec, args.out, address=args.address, workers=args.workers,

@@ -139,3 +139,21 @@ def test_importing_escherkit_warns_nothing():
             "ek.metrics.procrustes_distance; import escherkit.reports, escherkit.metrics")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
+
+
+def test_the_numpy_side_imports_without_torch():
+    """import escherkit, the outline fit, the command line, the pictures and the run writer
+    need no torch (its import is about 2 s of a 3 s command): torch comes in only with the
+    names that need it (ek.OrbifoldTutte, the render loop, the guidance)."""
+    code = ("import sys; import escherkit as ek; import escherkit.cli, escherkit.fit.escherize, "
+            "escherkit.fit.saving, escherkit.fit.results, escherkit.pictures.tiling, "
+            "escherkit.pictures.export, escherkit.tile.tutte, escherkit.data.picture; "
+            "ek.make_mesh, ek.check_tile, ek.tiling_image, ek.get_group; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('torch', 'matplotlib', 'kornia', 'diffusers')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+    code = "import escherkit as ek; ek.OrbifoldTutte; import sys; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "True", out.stderr

@@ -254,7 +254,30 @@ def test_the_command_is_main_with_the_collector_frozen_and_its_exit_code():
             "try:\n"
             "    cli.run()\n"
             "except SystemExit as e:\n"
-            "    print('exit', e.code, gc.get_freeze_count() > 100000, file=sys.stderr)\n")
+            "    print('exit', e.code, gc.get_freeze_count() > 10000, file=sys.stderr)\n")
     frozen = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             timeout=120)
     assert frozen.stderr.strip().endswith("exit 0 True")
+
+
+def test_escherize_runs_and_saves_without_torch(tmp_path):
+    """The escherize command needs only numpy and SciPy: the fit, the clean tile, params.pt
+    (torch's format, written by escherkit.io.ptfile) and the pictures (numpy rasteriser).
+    torch is never imported, and what it wrote is a run that torch's side reads back."""
+    out = tmp_path / "run"
+    code = ("import sys; from escherkit.cli import main; "
+            f"rc = main(['escherize', '--target', 'bird', '--groups', '442,632', '--out', "
+            f"{str(out)!r}]); "
+            "print('rc', rc, 'torch' in sys.modules, 'matplotlib' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "rc 0 False False", done.stdout
+    run = load_run(out)                       # params.pt through torch.load(weights_only)
+    assert run.report.ok and run.texture.shape[0] in (1, 3)
+    saved = torch.load(out / "params.pt", weights_only=True)
+    assert saved["theta"].dtype == torch.float64 and saved["texture"].dtype == torch.uint8
+    tile = np.asarray(Image.open(out / "tile.png"))
+    tiling = np.asarray(Image.open(out / "tiling.png"))
+    assert tile.shape == (512, 512, 4) and 0 < (tile[..., 3] > 0).mean() < 1
+    assert tiling.shape == (1024, 1024, 3) and tiling.std() > 10   # a picture, not paper

@@ -332,3 +332,35 @@ def test_large_systems_run_blas_on_one_thread(monkeypatch):
     monkeypatch.setattr(embedding, "SERIAL_BLAS_MIN", 10 ** 9)
     np.testing.assert_allclose(serial, ek.TutteSystem(mesh, "4*2").solve(w), rtol=0,
                                atol=1e-12)
+
+
+@pytest.mark.parametrize("group,laplacian", [("632", "auto"), ("o", "auto"), ("xx", "auto"),
+                                             ("*442", "symmetric"), ("2222", "directed"),
+                                             ("333", "balanced")])
+def test_the_numpy_tile_map_is_the_embedding(group, laplacian):
+    """TutteMap (numpy, no torch: the saved tile of the outline fit) gives the tile of
+    OrbifoldTutte for the same theta and potential, to rounding, and refuses what the
+    module refuses."""
+    from escherkit.tile.tutte import TutteMap
+
+    mesh = ek.make_mesh(group, 9)
+    rng = np.random.default_rng(4)
+    emb = ek.OrbifoldTutte(mesh, group, laplacian=laplacian, weight_range=(0.02, 0.98))
+    tile_map = TutteMap(mesh, group, laplacian=laplacian, weight_range=(0.02, 0.98))
+    assert tile_map.laplacian == emb.laplacian
+    theta = rng.normal(size=mesh.n_edges)
+    potential = None
+    if emb.potential is not None:
+        potential = 0.01 * rng.normal(size=len(mesh.faces))
+        with torch.no_grad():
+            emb.potential.copy_(torch.from_numpy(potential))
+    with torch.no_grad():
+        V = emb(torch.from_numpy(theta)).numpy()
+        w = emb.weights(torch.from_numpy(theta)).numpy()
+    np.testing.assert_allclose(tile_map.weights(theta, potential), w, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(tile_map(theta, potential), V, rtol=0, atol=1e-12)
+    assert ek.check_tile(mesh, group, tile_map(theta, potential)).ok
+    with pytest.raises(ValueError, match="theta: expected"):
+        tile_map(theta[:-1])
+    with pytest.raises(ValueError, match="laplacian: expected"):
+        TutteMap(mesh, group, laplacian="upwind")

@@ -229,13 +229,13 @@ def test_a_save_that_fails_half_way_leaves_nothing_behind(tmp_path, monkeypatch,
     """A fitted tile whose saving fails after some files are written (a fault in the
     tiling picture, or Ctrl-C there): save_fit removes what it wrote - there is no
     checkpoint to resume a save from - and the command leaves no folder at all."""
-    import escherkit.fit.optimize
+    import escherkit.fit.results
     from escherkit.fit.saving import save_fit
 
     def broken(*args, **kwargs):
         raise fault
 
-    monkeypatch.setattr(escherkit.fit.optimize, "tiling_image", broken)
+    monkeypatch.setattr(escherkit.fit.results, "tiling_image", broken)
     r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
     out = tmp_path / "run"
     out.mkdir()

@@ -147,14 +147,14 @@ def test_a_second_writer_is_refused(tmp_path):
 
 
 def test_a_run_killed_while_saving_is_marked_incomplete(tmp_path, monkeypatch, capsys):
-    import escherkit.fit.optimize
+    import escherkit.fit.results
 
     out = tmp_path / "killed"
 
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(escherkit.fit.optimize, "save_obj", killed)  # the name it saves with
+    monkeypatch.setattr(escherkit.fit.results, "save_obj", killed)  # the name it saves with
     with pytest.raises(KeyboardInterrupt):
         optimize(small(), out_dir=out, progress=False)
     monkeypatch.undo()

@@ -1,6 +1,7 @@
 """Sweeps on a local Ray instance (2 workers) and in-process: same numbers as runs done one by
 one, worker deaths and Ctrl-C survived, failures reported, finished work never redone."""
 
+import importlib
 import json
 import os
 import shutil
@@ -19,7 +20,7 @@ import escherkit as ek
 from escherkit.cli import main as cli_main
 from escherkit.metrics import tile_metrics
 
-sw = sys.modules["escherkit.experiments.sweep"]  # the module (ek.sweep is the function)
+sw = importlib.import_module("escherkit.experiments.sweep")  # (ek.sweep is the function)
 
 try:
     import ray

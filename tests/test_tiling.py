@@ -143,7 +143,7 @@ def test_tile_image_frame_maps_its_pixels_back_to_the_tile(framing, phi):
 
     g, m, V = random_tile("442")
     tile = T.render_tile_image(m, V, WHITE, phi=phi, band=None, **framing)
-    ppu, a = tile.pixels_per_unit, tile.alpha[0].double().numpy()
+    ppu, a = tile.pixels_per_unit, tile.alpha[0].astype(np.float64)
     assert tile.distance is None and tile.phi == phi
     assert a.sum() / ppu**2 == pytest.approx(g.area, rel=2e-3)
     rows, cols = np.indices(a.shape) + 0.5
@@ -335,7 +335,7 @@ def test_outline_distance_is_the_exact_distance_within_its_band():
     r = 150 + 40 * np.sin(7 * t) + 15 * np.cos(23 * t)
     P = np.stack([200 + r * np.cos(t), 190 + 0.8 * r * np.sin(t)], 1)
     h, w, band = 380, 410, 6.0
-    dist = T._outline_distance(P, h, w, band)[0].numpy()
+    dist = T._outline_distance(P, h, w, band)[0]
     ys, xs = np.mgrid[0:h, 0:w]
     q = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], 1)
     A, B = P, np.roll(P, -1, 0)

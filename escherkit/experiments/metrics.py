@@ -315,7 +315,7 @@ def tile_render(mesh: TileMesh, V, texture, size: int = 256) -> tuple[torch.Tens
     (1, H, W), float32 (the tile's own frame, no rotation; :func:`render_tile_image`)."""
 
     pic = render_tile_image(mesh, V, texture, size=size, margin=0.02, band=None)
-    return pic.straight(), pic.alpha
+    return torch.from_numpy(pic.straight()), torch.from_numpy(pic.alpha)
 
 
 def _logit_texture(tex: np.ndarray) -> torch.Tensor:

@@ -19,17 +19,11 @@ exactly (the same numbers as an uninterrupted run with the same seed).
 from __future__ import annotations
 
 import contextlib
-import csv
-import dataclasses
-import io
-import json
 import math
-import os
 import signal
 import threading
 import time
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +33,6 @@ from ..groups import GroupSpec, get_group
 from ..groups import isometry as iso
 from ..groups.lattice import lattice_matrix, n_lattice_params
 from ..guidance import CompositeTargetGuidance, ImageTargetGuidance, SDSGuidance
-from ..guidance.image_target import target_names
 from ..io.atomic import atomic_torch_save, atomic_write_text
 from ..io.runfolder import (
     RunExistsError,
@@ -48,70 +41,36 @@ from ..io.runfolder import (
     config_json,
     holds_run,
     load_pt,
-    mark_complete,
     mark_incomplete,
     read_config_dict,
 )
-from ..pictures.export import png_bytes, save_obj, save_png, save_tiling_svg
-from ..pictures.tiling import render_tile_image, tiling_image
+from ..pictures.export import png_bytes
+from ..pictures.tiling import tiling_image
 from ..render import Camera, frame_tile, random_similarity, render_tiles
-from ..tile.checks import TileReport, check_tile, tile_copies
-from ..tile.embedding import WEIGHT_RANGE, OrbifoldTutte, safe_step
+from ..tile.checks import check_tile, tile_copies
+from ..tile.embedding import OrbifoldTutte, safe_step
 from ..tile.mesh import (
-    MAX_RESOLUTION,
-    MIN_RESOLUTION,
     TileMesh,
     make_mesh,
     mesh_arrays,
     mesh_from_saved,
 )
-from .configs import (
-    check_bool,
-    check_choice,
-    check_int,
-    check_number,
-    check_weight_range,
-    config_dict,
+from .configs import (  # noqa: F401  (the run's config lives in configs; read here as before)
+    LAPLACIANS,
+    LIMITS,
+    OUTLINE_KEYS,
+    TARGET_KINDS,
+    OptimizeConfig,
+    check_device,
+    legacy_config,
 )
 from .outline import load_outline, procrustes_loss, target_samples
+from .results import OptimizeResult, tile_picture, write_run
 
 CHECKPOINT = "checkpoint.pt"
 #: What a checkpoint holds (plain types and tensors only: it loads with weights_only=True).
 CHECKPOINT_KEYS = ("step", "theta", "phi", "texture_logits", "optimizer", "generator",
                    "history", "config")
-#: Keys of ``OptimizeConfig.guidance`` for the outline term beside any guidance:
-#: ``"outline"`` a target outline (PNG, SVG, polygon text or shipped name), ``"outline_weight"``
-#: its weight (default 1): the procrustes distance of the tile's boundary to it
-#: (:func:`escherkit.fit.outline.procrustes_loss`, no rendering).
-OUTLINE_KEYS = ("outline", "outline_weight")
-#: Guidance kinds with a target picture: rendered in a fixed window scaled to its mask.
-TARGET_KINDS = ("image", "composite")
-
-
-LAPLACIANS = ("auto", "directed", "symmetric")
-#: Upper limits of the size fields of OptimizeConfig (memory and time grow with them: a
-#: render of 2048^2 pixels in a batch of 64 needs tens of GB).
-LIMITS = {"mesh_resolution": MAX_RESOLUTION, "render_size": 2048, "batch_size": 64,
-          "texture_size": 4096, "split": 16, "checkpoint_every": 10**9}
-
-
-def check_device(device) -> str:
-    """``device`` if it is ``"auto"`` or a torch device string (e.g. "cpu", "cuda:0"), else
-    a ValueError.  Whether the device exists on this machine is checked by
-    :func:`resolve_device`."""
-    if not isinstance(device, str):
-        raise ValueError(f"device: expected a string such as 'auto', 'cpu' or 'cuda', got "
-                         f"{device!r}")
-    if device == "auto":
-        return device
-    try:
-        torch.device(device)
-    except (RuntimeError, ValueError):
-        raise ValueError(f"device: expected 'auto', 'cpu', 'cuda' or 'cuda:N' (a torch device), "
-                         f"got {device!r}") from None
-    return device
-
-
 def resolve_device(device: str) -> torch.device:
     """The torch device a run uses: ``"auto"`` is CUDA when available, else the CPU.
 
@@ -134,144 +93,6 @@ def resolve_device(device: str) -> torch.device:
     elif dev.type not in ("cpu", "cuda", "mps"):
         raise ValueError(f"device {device!r}: expected 'auto', 'cpu', 'cuda' or 'mps'")
     return dev
-
-
-def _check_guidance_spec(spec, check_files: bool) -> None:
-    """Check ``OptimizeConfig.guidance`` (its kind, and its target or prompt)."""
-    kinds = ("image", "composite", "sds")
-    if not isinstance(spec, dict) or "kind" not in spec:
-        raise ValueError(f"guidance: expected a dict with a 'kind', got {spec!r}")
-    kind = spec["kind"]
-    if kind in TARGET_KINDS:
-        target = spec.get("target")
-        if not isinstance(target, (str, os.PathLike)) or not os.fspath(target):
-            raise ValueError(f"guidance {kind!r} needs a 'target': a shipped target name or "
-                             f"an image file, got {target!r}")
-        if check_files:
-
-            if os.fspath(target) not in target_names() and not \
-                    Path(target).expanduser().is_file():
-                raise ValueError(f"target: expected a shipped target name in "
-                                 f"{target_names()} or an existing image file, got "
-                                 f"{os.fspath(target)!r}")
-    elif kind == "sds":
-        prompt = spec.get("prompt")
-        ok = isinstance(prompt, str) or (isinstance(prompt, list) and prompt and all(
-            isinstance(p, str) for p in prompt))
-        if not ok:
-            raise ValueError(f"guidance 'sds' needs a 'prompt': a string or a list of "
-                             f"strings, got {prompt!r}")
-    elif not isinstance(kind, str):  # other kinds are checked by make_guidance
-        raise ValueError(f"unknown guidance kind {kind!r}; expected one of {kinds}")
-
-
-@dataclass
-class OptimizeConfig:
-    """Everything a run depends on (saved as ``config.json``; JSON-serialisable).
-
-    The defaults are the paper's for SDS (batch 8, 6000 steps, learning rates 0.1 for
-    theta and 0.01 for the texture, greyscale, random backgrounds, texture dropped in half
-    of the steps).  ``guidance`` describes how to rebuild the guidance on resume, e.g.
-    ``{"kind": "image", "target": "bird"}``, ``{"kind": "composite", "target": "bird"}``
-    (the picture alone must match the target on a plain background) or
-    ``{"kind": "sds", "prompt": "A dolphin"}``.
-
-    ``lattice``: also optimise the group's area-preserving lattice map (shear and stretch
-    for o, 2222; a stretch along the axes for the rectangular and rhombic groups; nothing
-    for the others), at rate ``lr_lattice``.  Off by default (the paper keeps the lattice
-    fixed); the escherize command turns it on.  ``weight_range``: ``(lo, hi)`` of the edge
-    weights, ``0 < lo < hi`` (the paper's (0.05, 0.95) by default; any pair is taken and
-    held as a tuple, written to config.json as a list).
-
-    Every field is checked when the config is made (ValueError naming the field, what was
-    expected and what was given).  Limits: ``mesh_resolution`` in [3, 256] (``make_mesh``),
-    ``render_size`` <= 2048, ``batch_size`` <= 64, ``texture_size`` <= 4096, ``split``
-    <= 16; learning rates finite and > 0; ``seed`` an int in [0, 2**63 - 8).  ``device``
-    is ``"auto"`` (default: CUDA when available, else the CPU; stored as "auto", so a run
-    folder resumes on another machine), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.  A
-    ``target`` must be a shipped name or an existing file (``check_files=False`` skips
-    that, e.g. to redraw a run whose target picture is elsewhere).
-    """
-
-    group: str = "632"
-    guidance: dict = field(default_factory=lambda: {"kind": "image", "target": "bird"})
-    mesh_resolution: int = 40
-    render_size: int = 512
-    batch_size: int = 8
-    steps: int = 6000
-    lr_theta: float = 0.1
-    lr_texture: float = 0.01
-    lr_phi: float = 0.01
-    texture_size: int = 512
-    rgb: bool = False
-    random_background: bool = True
-    texture_drop: float = 0.5
-    equal_learning_rates: bool = False
-    augment: bool = True
-    optimize_geometry: bool = True
-    split: int = 1
-    internal_symmetry: bool = False
-    laplacian: str = "auto"
-    lattice: bool = False
-    lr_lattice: float = 0.01
-    weight_range: tuple = WEIGHT_RANGE
-    seed: int = 0
-    checkpoint_every: int = 200
-    device: str = "auto"
-
-    check_files: dataclasses.InitVar[bool] = True
-
-    def __post_init__(self, check_files: bool = True):
-        get_group(self.group)  # raises for an unknown name
-        for name, cap in LIMITS.items():
-            low = MIN_RESOLUTION if name == "mesh_resolution" else 1
-            check_int(name, getattr(self, name), low, cap)
-        check_int("steps", self.steps, 0)
-        check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
-        for name in ("lr_theta", "lr_texture", "lr_phi", "lr_lattice"):
-            check_number(name, getattr(self, name), 0.0, low_open=True)
-        check_number("texture_drop", self.texture_drop, 0.0, 1.0)
-        for name in ("rgb", "random_background", "equal_learning_rates", "augment",
-                     "optimize_geometry", "internal_symmetry", "lattice"):
-            check_bool(name, getattr(self, name))
-        check_choice("laplacian", self.laplacian, LAPLACIANS)
-        check_device(self.device)
-        _check_guidance_spec(self.guidance, check_files)
-        self.weight_range = check_weight_range(self.weight_range)
-
-    @property
-    def channels(self) -> int:
-        return 3 if self.rgb else 1
-
-    def to_dict(self) -> dict:
-        return config_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict, check_files: bool = True) -> OptimizeConfig:
-        """The config of a dict from :meth:`to_dict` (or config.json: its ``"format"`` key
-        is dropped).  ``check_files=False``: do not require the target file to exist."""
-        if not isinstance(d, dict):
-            raise ValueError(f"config: expected a dict, got {type(d).__name__}")
-        d = {k: v for k, v in d.items() if k != "format"}
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown config keys {sorted(unknown)}; expected {sorted(names)}")
-        return cls(**d, check_files=check_files)
-
-    def differences(self, other: OptimizeConfig, ignore=("steps", "checkpoint_every",
-                                                          "device")) -> dict:
-        a, b = self.to_dict(), other.to_dict()
-        for x in (a, b):  # whether weights may be downloaded does not change a run
-            x["guidance"] = {k: v for k, v in x["guidance"].items() if k != "local_files_only"}
-        return {k: (a[k], b[k]) for k in a if k not in ignore and a[k] != b[k]}
-
-
-def legacy_config(config_dict: dict) -> None:
-    """Raise ``TypeError``/``ValueError`` unless ``config_dict`` is an escherkit config (for
-    a config.json written before the run-folder format key; see
-    :func:`escherkit.io.runfolder.read_config_dict`)."""
-    OptimizeConfig.from_dict(config_dict, check_files=False)
 
 
 def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = None):
@@ -630,44 +451,10 @@ class TileOptimizer:
                               "resuming with a fresh random stream", stacklevel=2)
 
 
-@dataclass
-class OptimizeResult:
-    """A finished (or interrupted) run.
-
-    ``V`` (n,2) float64 is the final tile with the lattice map applied (the frame of
-    ``tile_copies(group, V)``); ``group`` is the group deformed by that map
-    (``group.linear``; the canonical group when the lattice was fixed).  Pictures apply
-    the global rotation ``phi`` (radians) on top.
-    """
-
-    mesh: TileMesh
-    group: GroupSpec
-    V: np.ndarray
-    phi: float
-    theta: np.ndarray
-    texture: np.ndarray
-    history: list
-    report: TileReport
-    run_dir: Path | None
-    config: OptimizeConfig | None = None
-    potential: np.ndarray | None = None  # per face, for the balanced Laplacian
-
-
 def _potential(embedding) -> dict:
     """``{"potential": ...}`` for an embedding with a balanced Laplacian, else ``{}``."""
     p = embedding.potential
     return {} if p is None else {"potential": p.detach().clone()}
-
-
-def _write_history(path: Path, history: list[dict]) -> None:
-    keys: list[str] = []
-    for row in history:
-        keys += [k for k in row if k not in keys]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=keys)
-    w.writeheader()
-    w.writerows(history)
-    atomic_write_text(path, buf.getvalue())
 
 
 def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
@@ -694,57 +481,6 @@ def save_result(opt: TileOptimizer, run_dir: Path, tiling_size: int = 1024,
                           opt.embedding.theta.detach().numpy(), tex, list(opt.history),
                           report, Path(run_dir), opt.config,
                           _potential(opt.embedding).get("potential"))
-
-
-def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
-              group: GroupSpec, phi: float, texture: np.ndarray, params: dict,
-              history: list, summary: dict, tiling_size: int = 1024,
-              report: TileReport | None = None,
-              note: str = "saving the results", colouring: str = "proper") -> TileReport:
-    """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
-    mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
-    the validity numbers), the folder marked INCOMPLETE until the last is written.
-
-    ``V`` (n, 2) is the tile of ``group`` (deformed), ``mesh.uv`` its texture coordinates
-    into ``texture`` (C, H, W) in [0, 1]; ``params`` the tensors of params.pt.  The tile
-    is checked (:func:`escherkit.check_tile`) unless its ``report`` is given; an invalid
-    one is refused before anything is written.  ``colouring``: of the tiling pictures
-    (``"none"`` shows a picture texture untinted).  The caller holds the folder's lock.
-    """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    report = check_tile(mesh, group, V) if report is None else report
-    if not report.ok:
-        raise RuntimeError(f"refusing to save an invalid tile: {report}")
-    # until result.json is written the folder is marked incomplete (a run killed while
-    # saving is not taken for a finished one)
-    mark_incomplete(run_dir, note)
-    atomic_write_text(run_dir / "config.json", config_json(config.to_dict()))
-    atomic_torch_save(params, run_dir / "params.pt")
-    _write_history(run_dir / "history.csv", history)
-    save_png(run_dir / "texture.png", np.moveaxis(texture, 0, -1))
-    save_png(run_dir / "tile.png", tile_picture(mesh, V, texture, phi, size=512))
-    save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
-    tex = torch.from_numpy(np.ascontiguousarray(texture, dtype=np.float32))
-    save_png(run_dir / "tiling.png", tiling_image(mesh, V, tex, group, phi=phi,
-                                                  size=tiling_size, colouring=colouring))
-    ppu = 512 / float(np.max(np.ptp(V, axis=0)))
-    picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu, band=None)
-    save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi,
-                    colouring=colouring)
-    out = {"steps": 0, "phi": phi, "lattice": group.linear.tolist(), "valid": report.ok,
-           "flipped": report.flipped, "boundary_residual": report.boundary_residual,
-           "overlap": report.overlap, "gap": report.gap, **summary}
-    atomic_write_text(run_dir / "result.json", json.dumps(out, indent=2))
-    mark_complete(run_dir)
-    return report
-
-
-def tile_picture(mesh: TileMesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:
-    """(size, size, 4) RGBA float image (straight colour) of the textured tile ``V``
-    (``mesh.uv`` into ``texture`` (C, H, W)), turned by ``phi``, transparent around it:
-    :func:`escherkit.pictures.tiling.render_tile_image` in a square."""
-    return render_tile_image(mesh, V, texture, size=size, phi=phi, band=None).rgba()
 
 
 def optimize(config: OptimizeConfig, guidance=None, out_dir=None, resume: bool = False,

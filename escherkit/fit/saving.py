@@ -41,14 +41,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..data import target_path
 from ..data.picture import Picture, load_picture
 from ..groups import GroupSpec, get_group
 from ..io.runfolder import RunLock, refuse_existing_run
 from ..tile.checks import TileReport, check_tile
-from ..tile.embedding import OrbifoldTutte
 from ..tile.inverse import tile_parameters
 from ..tile.mesh import TileMesh, mesh_arrays
 from ..tile.quality import (
@@ -59,7 +57,8 @@ from ..tile.quality import (
     texture_stretch,
 )
 from ..tile.remesh import remesh_outline, remesh_tile
-from .optimize import OptimizeConfig, OptimizeResult, legacy_config, write_run
+from ..tile.tutte import TutteMap
+from .configs import OptimizeConfig, legacy_config
 from .outline import (
     PICTURE_SUFFIXES,
     canonical_start,
@@ -67,6 +66,7 @@ from .outline import (
     procrustes_align,
     resample_closed,
 )
+from .results import OptimizeResult, write_run
 
 __all__ = ["SavedTile", "carry_outline", "carry_picture", "is_picture", "prepare_tile", "save_fit"]
 
@@ -291,9 +291,8 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
         notes.append(f"{how}: refused by check_tile ({found[-1]})")
         found = None
     if found is None:  # no clean tile: the fit's own, valid by its own check
-        emb = OrbifoldTutte(fit.mesh, g, weight_range=fit.config.weight_range)
-        emb.requires_grad_(False)
-        V = _embed(emb, fit.theta, fit.potential) @ A.T
+        V = TutteMap(fit.mesh, g, weight_range=fit.config.weight_range)(
+            fit.theta, fit.potential) @ A.T
         found = (fit.mesh, fit.theta, fit.potential, V, check_tile(fit.mesh, deformed, V))
     mesh, theta, potential, V, report = found
     t2 = time.perf_counter()
@@ -335,11 +334,10 @@ def _clean_tile(fit, how: str, tile: np.ndarray, g: GroupSpec, deformed: GroupSp
         mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
     seconds[how] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    emb = OrbifoldTutte(mesh, g, weight_range=fit.config.weight_range)
-    emb.requires_grad_(False)
-    theta, potential = tile_parameters(emb, W @ np.linalg.inv(fit.A).T)
+    tile_map = TutteMap(mesh, g, weight_range=fit.config.weight_range)
+    theta, potential = tile_parameters(tile_map, W @ np.linalg.inv(fit.A).T)
     seconds["inverse"] = time.perf_counter() - t1
-    V = _embed(emb, theta, potential) @ fit.A.T
+    V = tile_map(theta, potential) @ fit.A.T
     return mesh, theta, potential, V, check_tile(mesh, deformed, V)
 
 
@@ -359,20 +357,10 @@ def tile_from_outline(mesh: TileMesh, outline: np.ndarray, group: GroupSpec | st
     deformed = g.deformed(A) if deformed is None else deformed
     new, W = remesh_outline(mesh, outline, deformed, faces=max(len(mesh.faces), SAVED_FACES),
                             max_vertices=max_vertices)
-    emb = OrbifoldTutte(new, g, weight_range=weight_range)
-    emb.requires_grad_(False)
-    theta, potential = tile_parameters(emb, W @ np.linalg.inv(A).T)
-    V = _embed(emb, theta, potential)
+    tile_map = TutteMap(new, g, weight_range=weight_range)
+    theta, potential = tile_parameters(tile_map, W @ np.linalg.inv(A).T)
+    V = tile_map(theta, potential)
     return new, theta, potential, V, check_tile(new, deformed, V @ A.T)
-
-
-def _embed(emb, theta, potential) -> np.ndarray:
-    """The tile of ``emb`` at ``theta`` (and ``potential``: zero when None), canonical."""
-    with torch.no_grad():
-        if emb.potential is not None:
-            emb.potential.copy_(torch.zeros_like(emb.potential) if potential is None
-                                else torch.from_numpy(potential))
-        return emb(torch.from_numpy(np.asarray(theta))).numpy()
 
 
 def _with_uv(mesh, uv):
@@ -419,19 +407,19 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
         augment=False, lattice=fit.config.lattice,
         weight_range=list(fit.config.weight_range), seed=fit.config.seed, lr_texture=0.05,
         check_files=False)
-    params = {"theta": torch.from_numpy(saved.theta.copy()),
-              "phi": torch.tensor(saved.phi, dtype=torch.float64),
-              "lattice": torch.from_numpy(saved.lattice_params.copy())}
+    params = {"theta": np.array(saved.theta, dtype=np.float64),
+              "phi": np.array(saved.phi, dtype=np.float64),
+              "lattice": np.array(saved.lattice_params, dtype=np.float64)}
     if saved.potential is not None:
-        params["potential"] = torch.from_numpy(saved.potential.copy())
-    params.update({k: torch.from_numpy(v) for k, v in mesh_arrays(saved.mesh).items()})
-    params["uv"] = torch.from_numpy(np.ascontiguousarray(saved.mesh.uv, dtype=np.float64))
+        params["potential"] = np.array(saved.potential, dtype=np.float64)
+    params.update(mesh_arrays(saved.mesh))
+    params["uv"] = np.ascontiguousarray(saved.mesh.uv, dtype=np.float64)
     if saved.picture:
-        params["texture"] = torch.from_numpy(np.round(saved.texture * 255).astype(np.uint8))
+        params["texture"] = np.round(saved.texture * 255).astype(np.uint8)
     else:
         grey = float(saved.texture.flat[0])
-        params["texture_logits"] = torch.full(saved.texture.shape, math.log(
-            grey - 0.05) - math.log(0.95 - grey), dtype=torch.float32)
+        params["texture_logits"] = np.full(saved.texture.shape, math.log(
+            grey - 0.05) - math.log(0.95 - grey), dtype=np.float32)
     fields = {"procrustes_distance": fit.distance, "group": fit.group,
               "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
               "target": shown, "texture": "picture" if saved.picture else "flat",

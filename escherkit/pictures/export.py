@@ -18,7 +18,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from .._optional import require
 from ..groups import GroupSpec, get_group
@@ -36,7 +35,7 @@ from .tiling import (
     hex_colour,
     orientation_classes,
     shown_maps,
-    texture_tensor,
+    texture_array,
     vertices_array,
     window_copies,
 )
@@ -45,7 +44,7 @@ from .tiling import (
 # ------------------------------------------------------------------------------- PNG
 def _as_uint8(image) -> np.ndarray:
     """An image as (H, W), (H, W, 3) or (H, W, 4) uint8; floats are taken in [0, 1]."""
-    if isinstance(image, torch.Tensor):
+    if hasattr(image, "detach"):  # a torch tensor
         image = image.detach().cpu().numpy()
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[0] in (1, 3, 4) and image.shape[2] not in (1, 3, 4):
@@ -369,8 +368,8 @@ def save_obj(path, mesh: TileMesh, V, texture=None) -> Path:
     path = Path(path)
     lines = ["# escherkit tile", f"# {mesh.n_vertices} vertices, {len(mesh.faces)} faces"]
     if texture is not None:
-        tex = texture_tensor(texture)
-        save_png(path.with_suffix(".png"), tex.permute(1, 2, 0).numpy())
+        tex = texture_array(texture)
+        save_png(path.with_suffix(".png"), np.moveaxis(tex, 0, -1))
         with atomic_open(path.with_suffix(".mtl"), "w") as f:
             f.write("newmtl tile\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\n"
                     f"map_Kd {path.stem}.png\n")

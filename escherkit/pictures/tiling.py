@@ -7,13 +7,16 @@ global rotation ``phi`` is applied to the whole tiling, so copy ``k`` as shown i
 ``R(phi) (A_k v + t_k)`` with ``[A_k | t_k]`` from :func:`escherkit.tile_copies`.
 Images are (H, W, 3) arrays, row 0 on top.
 
-:func:`tiling_image` renders the tile once (with the differentiable renderer, texture
-sampled at the tile's footprint in the output) and places every copy by an inverse
-affine warp of that tile image (``torch.nn.functional.grid_sample``) over the copy's
-bounding box.  Colours are the coverage-weighted mean of the premultiplied copies, and
-the picture's coverage is the exact box-filtered area of the union of the copies (one
-pass of :func:`escherkit.render.coverage` in which the shared sides cancel), so
+:func:`tiling_image` renders the tile once (texture sampled at the tile's footprint in the
+output) and places every copy by an inverse affine warp of that tile image (bilinear)
+over the copy's bounding box.  Colours are the coverage-weighted mean of the
+premultiplied copies, and the picture's coverage is the exact box-filtered area of the
+union of the copies (one pass of the coverage in which the shared sides cancel), so
 neighbouring copies leave no seam and the paper shows only where no copy reaches.
+
+The pictures are numpy (:mod:`escherkit.pictures._raster`, the same rasterisation, exact
+coverage and mip-mapped lookup as the differentiable renderer of :mod:`escherkit.render`,
+in float64, without gradients): no torch is imported to draw or to save them.
 """
 
 from __future__ import annotations
@@ -22,13 +25,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from ..groups import GroupSpec, get_group
-from ..render import Camera, boundary_edges, coverage, frame_tile, render_tiles
 from ..tile.checks import tile_copies
 from ..tile.mesh import TileMesh
+from ._raster import boundary_edges, coverage, render_mesh, sample_bilinear
 
 #: Muted pastels in the spirit of Escher's coloured tessellations (sRGB hex).
 PALETTE = (
@@ -80,19 +81,27 @@ def vertices_array(mesh: TileMesh, V, group: GroupSpec | None = None) -> np.ndar
     return V
 
 
-def texture_tensor(texture) -> torch.Tensor:
-    """``texture`` as a (C, Ht, Wt) float32 tensor, C = 1 or 3, values in [0, 1]."""
-    if not isinstance(texture, torch.Tensor):
-        texture = torch.as_tensor(np.asarray(texture))
+def texture_array(texture) -> np.ndarray:
+    """``texture`` (an array, or a tensor on any device) as a (C, Ht, Wt) float32 array,
+    C = 1 or 3, values clamped to [0, 1]."""
+    if hasattr(texture, "detach"):   # a torch tensor (the caller has torch; we need not)
+        if not texture.is_floating_point():
+            raise ValueError(f"texture: expected floats in [0, 1], got dtype {texture.dtype}")
+        texture = texture.detach().cpu().float().numpy()
+    texture = np.asarray(texture)
     if texture.ndim != 3 or texture.shape[0] not in (1, 3) or min(texture.shape[1:]) < 1:
         raise ValueError(f"texture: expected shape (C, Ht, Wt) with C = 1 or 3, "
                          f"got {tuple(texture.shape)}")
-    if not texture.is_floating_point():
+    if not np.issubdtype(texture.dtype, np.floating):
         raise ValueError(f"texture: expected floats in [0, 1], got dtype {texture.dtype}")
-    texture = texture.detach().to(torch.float32).cpu()
-    if not bool(torch.isfinite(texture).all()):
+    texture = texture.astype(np.float32)
+    if not np.all(np.isfinite(texture)):
         raise ValueError("texture: expected finite values, got NaN or inf")
-    return texture.clamp(0.0, 1.0)
+    return np.clip(texture, 0.0, 1.0)
+
+
+texture_tensor = texture_array
+"""The name of :func:`texture_array` before the pictures left torch (it gives an array)."""
 
 
 def _rgb(colour) -> np.ndarray:
@@ -579,11 +588,11 @@ class TileImage:
 
     Attributes
     ----------
-    colour : (C, h, w) float32 tensor
+    colour : (C, h, w) float32 ndarray
         Colour premultiplied by ``alpha`` (C = channels of the texture).
-    alpha : (1, h, w) float32 tensor
-        Antialiased coverage of each pixel by the tile.
-    distance : (1, h, w) float32 tensor or None
+    alpha : (1, h, w) float32 ndarray
+        Antialiased coverage of each pixel by the tile (exact box-filtered area).
+    distance : (1, h, w) float32 ndarray or None
         Distance in pixels from each pixel centre to the tile's outline, exact within
         ``band`` pixels of it and ``band`` or more elsewhere (None: not computed).
     origin : (2,) float64 ndarray
@@ -594,9 +603,9 @@ class TileImage:
         Rotation of the tile in the image, radians counter-clockwise.
     """
 
-    colour: torch.Tensor
-    alpha: torch.Tensor
-    distance: torch.Tensor | None
+    colour: np.ndarray
+    alpha: np.ndarray
+    distance: np.ndarray | None
     origin: np.ndarray
     pixels_per_unit: float
     phi: float = 0.0
@@ -612,20 +621,20 @@ class TileImage:
         x0, y1 = (float(c) for c in self.origin)
         return (x0, x0 + w / self.pixels_per_unit, y1 - h / self.pixels_per_unit, y1)
 
-    def straight(self) -> torch.Tensor:
-        """(C, h, w) straight (not premultiplied) colour in [0, 1]."""
-        return (self.colour / self.alpha.clamp(min=1e-6)).clamp(0, 1)
+    def straight(self) -> np.ndarray:
+        """(C, h, w) float32 straight (not premultiplied) colour in [0, 1]."""
+        return np.clip(self.colour / np.maximum(self.alpha, 1e-6), 0, 1).astype(np.float32)
 
     def rgba(self) -> np.ndarray:
         """(h, w, 4) float32 RGBA, straight (not premultiplied) colour."""
         c = self.straight()
-        c = c.expand(3, -1, -1) if c.shape[0] == 1 else c
-        return torch.cat([c, self.alpha]).permute(1, 2, 0).numpy()
+        c = np.broadcast_to(c, (3, *c.shape[1:])) if c.shape[0] == 1 else c
+        return np.moveaxis(np.concatenate([c, self.alpha]), 0, -1)
 
 
 def _scale_frame(V: np.ndarray, pixels_per_unit, pad: int):
-    """(h, w, origin, ppu, camera) of the bounding box of ``V`` at a scale, ``pad`` pixels
-    of border."""
+    """(h, w, origin, ppu) of the bounding box of ``V`` at a scale, ``pad`` pixels of
+    border (pixel ``x = (p_x - origin_x) ppu``, ``y = (origin_y - p_y) ppu``)."""
     ppu = float(pixels_per_unit)
     if not ppu > 0:
         raise ValueError(f"pixels_per_unit: expected a positive number, got {pixels_per_unit}")
@@ -640,27 +649,24 @@ def _scale_frame(V: np.ndarray, pixels_per_unit, pad: int):
     w = int(math.ceil((hi[0] - lo[0]) * ppu)) + 2 * pad
     h = int(math.ceil((hi[1] - lo[1]) * ppu)) + 2 * pad
     origin = np.array([lo[0] - pad / ppu, hi[1] + pad / ppu])
-    # camera: x_px = (x - x0) ppu, y_px = (y0 - y) ppu (see escherkit.render.camera)
-    half = 0.5 * min(h, w)
-    f32 = torch.float32
-    cam = Camera(phi=torch.zeros(1, dtype=f32), scale=torch.tensor([ppu / half], dtype=f32),
-                 translation=torch.tensor([[-(0.5 * w + ppu * origin[0]) / half,
-                                            (0.5 * h - ppu * origin[1]) / half]], dtype=f32))
-    return h, w, origin, ppu, cam
+    return h, w, origin, ppu
 
 
 def _square_frame(V: np.ndarray, size, margin: float):
-    """(h, w, origin, ppu, camera) of ``V`` fitted in a ``size`` square, ``margin`` (a
-    fraction of ``size``) on each side (:func:`escherkit.render.frame_tile`)."""
+    """(h, w, origin, ppu) of ``V`` fitted in a ``size`` square, centred, ``margin`` (a
+    fraction of ``size``) on each side (as :func:`escherkit.render.frame_tile`)."""
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise ValueError(f"size: expected a positive int, got {size!r}")
     size = int(size)
     if size * size > MAX_PIXELS:
         raise ValueError(f"size: expected at most {math.isqrt(MAX_PIXELS)} pixels, got {size}")
-    cam = frame_tile(torch.as_tensor(V, dtype=torch.float32), size, size, margin=margin)
-    s, (tx, ty) = float(cam.scale[0]), (float(t) for t in cam.translation[0])
-    origin = np.array([(-1.0 - tx) / s, (1.0 - ty) / s])  # ndc (-1, 1) is the top left
-    return size, size, origin, float(cam.pixels_per_unit(size, size)[0]), cam
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"margin: expected a fraction in [0, 0.5), got {margin}")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    box = np.maximum(hi - lo, np.finfo(np.float64).tiny)
+    ppu = float(np.min((1.0 - 2.0 * margin) * size / box))
+    origin = 0.5 * (lo + hi) + np.array([-0.5, 0.5]) * size / ppu
+    return size, size, origin, ppu
 
 
 def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float | None = None,
@@ -708,96 +714,106 @@ def render_tile_image(mesh: TileMesh, V, texture, pixels_per_unit: float | None 
         given = "both" if size is not None else "neither"
         raise ValueError(f"render_tile_image: expected pixels_per_unit or size, got {given}")
     V = vertices_array(mesh, V)
-    tex = texture_tensor(texture)
+    tex = texture_array(texture)
     phi = float(phi)
     if not math.isfinite(phi):
         raise ValueError(f"phi: expected a finite angle, got {phi}")
     Vr = V if phi == 0.0 else V @ rotation(phi).T
-    h, w, origin, ppu, cam = (_scale_frame(Vr, pixels_per_unit, pad) if size is None
-                              else _square_frame(Vr, size, margin))
-    cam = Camera(phi=torch.tensor([phi], dtype=torch.float32), scale=cam.scale,
-                 translation=cam.translation)
-    with torch.no_grad():
-        out = render_tiles(torch.as_tensor(V, dtype=torch.float32), mesh.faces, mesh.uv, tex,
-                           cam, h, w, background=0.0)
+    h, w, origin, ppu = (_scale_frame(Vr, pixels_per_unit, pad) if size is None
+                         else _square_frame(Vr, size, margin))
+    px = (Vr - origin) * np.array([ppu, -ppu])
+    image, alpha, _ = render_mesh(px, mesh.faces, mesh.uv, tex, h, w)
     dist = None
     if band is not None:
-        P = (Vr[mesh.boundary_loop] - origin) * np.array([ppu, -ppu])
-        dist = _outline_distance(P, h, w, band)
-    return TileImage(out.image[0].float(), out.alpha[0].float(), dist, origin, ppu, phi)
+        dist = _outline_distance(px[mesh.boundary_loop], h, w, band)
+    return TileImage(image.astype(np.float32), alpha[None].astype(np.float32), dist, origin,
+                     ppu, phi)
 
 
-def _union_coverage(mesh: TileMesh, placed, H: int, W: int) -> torch.Tensor:
+def _union_coverage(mesh: TileMesh, placed, H: int, W: int) -> np.ndarray:
     """(1, H, W) exact box-filtered coverage of the union of copies.
 
     ``placed`` lists ``(copy_px (n, 2), reflected)`` in output pixels.  All copies are
     oriented alike (reflected ones have their boundary reversed), so a side shared by two
-    copies is traversed both ways and cancels in :func:`escherkit.render.coverage`.
+    copies is traversed both ways and cancels in the coverage.
     """
     if not placed:
-        return torch.zeros(1, H, W)
-    edges, edge_face = boundary_edges(torch.as_tensor(mesh.faces))
-    n, m = mesh.n_vertices, len(mesh.faces)
-    faces = torch.as_tensor(mesh.faces)
+        return np.zeros((1, H, W))
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    edges, edge_face = boundary_edges(faces)
+    n, m = mesh.n_vertices, len(faces)
     all_e, all_f, all_faces = [], [], []
     for k, (_, reflected) in enumerate(placed):
-        all_e.append((edges.flip(1) if reflected else edges) + k * n)
+        all_e.append((edges[:, ::-1] if reflected else edges) + k * n)
         all_f.append(edge_face + k * m)
         all_faces.append((faces[:, [0, 2, 1]] if reflected else faces) + k * n)
-    verts = torch.as_tensor(np.concatenate([p for p, _ in placed]), dtype=torch.float32)
-    alpha, _ = coverage(verts, torch.cat(all_faces), H, W,
-                        edges=(torch.cat(all_e), torch.cat(all_f)))
-    return alpha[0]
+    verts = np.concatenate([p for p, _ in placed])
+    alpha, _ = coverage(verts, np.concatenate(all_faces), H, W,
+                        edges=(np.concatenate(all_e), np.concatenate(all_f)))
+    return alpha[None]
 
 
-def _outline_distance(P: np.ndarray, h: int, w: int, band: float) -> torch.Tensor:
-    """(1, h, w) distance of pixel centres to the closed polyline ``P`` (b, 2) in pixels.
+def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    """``mask`` (h, w) bool grown by a (2r + 1)-pixel square (a running window sum along
+    each axis)."""
+    out = mask
+    for axis in (0, 1):
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r + 1, r)
+        c = np.cumsum(np.pad(out, pad).astype(np.int32), axis=axis)
+        k = 2 * r + 1
+        hi = np.take(c, np.arange(k, c.shape[axis]), axis=axis)
+        lo = np.take(c, np.arange(0, c.shape[axis] - k), axis=axis)
+        out = (hi - lo) > 0
+    return out
+
+
+def _outline_distance(P: np.ndarray, h: int, w: int, band: float) -> np.ndarray:
+    """(1, h, w) float32 distance of pixel centres to the closed polyline ``P`` (b, 2) in
+    pixels.
 
     Exact for pixels within ``band`` of the polyline (found by marking the pixels the
     segments pass through and dilating), ``band + 1`` elsewhere.
     """
-    P = torch.as_tensor(P, dtype=torch.float32)
-    A, B = P, P.roll(-1, 0)
-    seg = (B - A).norm(dim=1)
+    P = np.asarray(P, dtype=np.float64)
+    A, B = P, np.roll(P, -1, axis=0)
+    seg = np.linalg.norm(B - A, axis=1)
     steps = int(max(2, math.ceil(float(seg.max()) * 2)))
-    s = torch.linspace(0, 1, steps)
+    s = np.linspace(0.0, 1.0, steps)
     pts = (A[:, None] + s[None, :, None] * (B - A)[:, None]).reshape(-1, 2)
-    mask = torch.zeros(1, 1, h, w)
-    ij = pts.floor().long()
+    mask = np.zeros((h, w), dtype=bool)
+    ij = np.floor(pts).astype(np.int64)
     ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
-    mask[0, 0, ij[ok, 1], ij[ok, 0]] = 1.0
+    mask[ij[ok, 1], ij[ok, 0]] = True
     r = int(math.ceil(band)) + 1
-    mask = F.max_pool2d(mask, 2 * r + 1, stride=1, padding=r)[0, 0] > 0
-    rows, cols = torch.nonzero(mask, as_tuple=True)
-    dist = torch.full((h, w), band + 1.0)
+    rows, cols = np.nonzero(_dilate(mask, r))
+    dist = np.full((h, w), band + 1.0, dtype=np.float32)
     D = B - A
-    DD = (D * D).sum(1).clamp(min=1e-12)
+    DD = np.maximum((D * D).sum(1), 1e-12)
     # A band pixel's centre is within r sqrt(2) + 1/sqrt(2) of a sample of some segment
     # (a marked pixel holds the sample, the dilation reaches r pixels), so its nearest
     # segment is among those whose bounding box, grown by R, meets the pixel's bin: each
     # bin of _BIN x _BIN pixels measures only those (the same minimum, a fraction of the
     # pairs: 4x faster on a long outline).
     R = r * math.sqrt(2.0) + 1.0
-    lo, hi = torch.minimum(A, B) - R, torch.maximum(A, B) + R
+    lo, hi = np.minimum(A, B) - R, np.maximum(A, B) + R
     nbx = -(-w // _BIN)
     key = (rows // _BIN) * nbx + cols // _BIN
-    order = torch.argsort(key, stable=True)
+    order = np.argsort(key, kind="stable")
     rows, cols, key = rows[order], cols[order], key[order]
-    bins, counts = torch.unique_consecutive(key, return_counts=True)
-    start = 0
-    for b, n in zip(bins.tolist(), counts.tolist()):
+    bins, starts, counts = np.unique(key, return_index=True, return_counts=True)
+    for b, start, n in zip(bins.tolist(), starts.tolist(), counts.tolist()):
         by, bx = divmod(b, nbx)
         x0, y0 = bx * _BIN, by * _BIN
-        near = torch.nonzero((lo[:, 0] <= x0 + _BIN) & (hi[:, 0] >= x0)
-                             & (lo[:, 1] <= y0 + _BIN) & (hi[:, 1] >= y0))[:, 0]
+        near = np.nonzero((lo[:, 0] <= x0 + _BIN) & (hi[:, 0] >= x0)
+                          & (lo[:, 1] <= y0 + _BIN) & (hi[:, 1] >= y0))[0]
         rb, cb = rows[start:start + n], cols[start:start + n]
-        start += n
         As, Ds, DDs = A[near], D[near], DD[near]
         chunk = max(1, (1 << 22) // max(1, len(near)))
         for i in range(0, n, chunk):
-            qi = torch.stack([cb[i:i + chunk], rb[i:i + chunk]], 1).float()[:, None, :] + 0.5
-            t = (((qi - As) * Ds).sum(-1) / DDs).clamp(0, 1)
-            d = (qi - (As + t[..., None] * Ds)).norm(dim=-1).amin(1)
+            qi = np.stack([cb[i:i + chunk], rb[i:i + chunk]], 1)[:, None, :] + 0.5
+            t = np.clip(((qi - As) * Ds).sum(-1) / DDs, 0.0, 1.0)
+            d = np.linalg.norm(qi - (As + t[..., None] * Ds), axis=-1).min(1)
             dist[rb[i:i + chunk], cb[i:i + chunk]] = d
     return dist[None]
 
@@ -875,7 +891,7 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     """
     group = get_group(group)
     V = vertices_array(mesh, V, group)
-    tex = texture_tensor(texture)
+    tex = texture_array(texture)
     H, W = _image_size(size)
     if dtype not in ("float32", "uint8"):
         raise ValueError(f"dtype: expected 'float32' or 'uint8', got {dtype!r}")
@@ -898,15 +914,14 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     num, weight, ink_acc, placed = _place_copies(stack, nd, tile, V, maps, tints, extent,
                                                  (H, W), width, colouring == "none")
     if outline:
-        ink = torch.as_tensor(_rgb(outline_colour), dtype=torch.float32)[:, None, None]
-        num.addcmul_(ink, ink_acc)
+        num += _rgb(outline_colour)[:, None, None] * ink_acc
     # 4. exact coverage of the union of the copies (their shared sides cancel), paper
     #    where no copy reaches; inside, colours are the resampled copies' weighted mean
     cov = _union_coverage(mesh, placed, H, W)
-    paper = torch.as_tensor(_rgb(background), dtype=torch.float32)[:, None, None]
-    mean = torch.where(weight > 1e-4, num / weight.clamp(min=1e-4), paper)
+    paper = _rgb(background)[:, None, None]
+    mean = np.where(weight > 1e-4, num / np.maximum(weight, 1e-4), paper)
     image = cov * mean + (1 - cov) * paper
-    image = image.clamp(0, 1).permute(1, 2, 0).contiguous().numpy()
+    image = np.ascontiguousarray(np.moveaxis(np.clip(image, 0, 1), 0, -1), dtype=np.float32)
     if dtype == "uint8":
         return np.round(image * 255).astype(np.uint8)
     return image
@@ -955,18 +970,18 @@ def window_copies(group: GroupSpec, V: np.ndarray, phi: float, extent, rings=Non
 
 
 def _tile_channels(tile: TileImage, width: float, outline: bool, tinted: bool):
-    """(1, c, h, w) premultiplied channels of the tile image to resample per copy - the
+    """(c, h, w) premultiplied channels of the tile image to resample per copy - the
     drawing (luminance when ``tinted``; the outline cut out), alpha, and the outline's
     ink when ``outline`` - and the drawing's channel count."""
-    stroke = (0.5 * width + 0.5 - tile.distance).clamp(0, 1) if outline else None
+    stroke = np.clip(0.5 * width + 0.5 - tile.distance, 0, 1) if outline else None
     drawing = tile.colour
     if tinted and drawing.shape[0] == 3:
-        drawing = (torch.tensor([0.299, 0.587, 0.114])[:, None, None] * drawing).sum(
-            0, keepdim=True)
+        drawing = (np.array([0.299, 0.587, 0.114], dtype=np.float32)[:, None, None]
+                   * drawing).sum(0, keepdims=True)
     if outline:
         drawing = drawing * (1 - stroke)
     channels = [drawing, tile.alpha] + ([stroke * tile.alpha] if outline else [])
-    return torch.cat(channels)[None], drawing.shape[0]
+    return np.concatenate(channels), drawing.shape[0]
 
 
 def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, extent, hw,
@@ -983,20 +998,18 @@ def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, e
     H, W = hw
     xmin, xmax, ymin, ymax = extent
     ppu = min(W / (xmax - xmin), H / (ymax - ymin))
-    h, w = tile.shape
-    outline = stack.shape[1] > nd + 1
-    num = torch.zeros(3, H, W)
-    weight = torch.zeros(1, H, W)
-    ink_acc = torch.zeros(1, H, W) if outline else None
-    # output pixel (px, py) -> shown point -> tile frame -> tile pixel -> grid_sample coords
+    outline = stack.shape[0] > nd + 1
+    num = np.zeros((3, H, W))
+    weight = np.zeros((1, H, W))
+    ink_acc = np.zeros((1, H, W)) if outline else None
+    # output pixel (px, py) -> shown point -> tile frame -> tile pixel
     to_shown = np.array([[1 / ppu, 0, xmin], [0, -1 / ppu, ymax], [0, 0, 1]])
     to_tile_px = np.array([[ppu, 0, -ppu * tile.origin[0]], [0, -ppu, ppu * tile.origin[1]],
                            [0, 0, 1]])
-    to_grid = np.array([[2 / w, 0, -1], [0, 2 / h, -1], [0, 0, 1]])
     to_out = np.linalg.inv(to_shown)
     Vh = np.c_[V, np.ones(len(V))]
-    xs = torch.arange(W, dtype=torch.float32) + 0.5
-    ys = torch.arange(H, dtype=torch.float32) + 0.5
+    xs = np.arange(W) + 0.5
+    ys = np.arange(H) + 0.5
     placed = []
     for k, g in enumerate(maps):
         copy_px = (to_out[:2] @ np.r_[g, [[0, 0, 1]]] @ Vh.T).T  # (n, 2) output pixels
@@ -1010,15 +1023,14 @@ def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, e
         inv = np.eye(3)
         inv[:2, :2] = g[:, :2].T
         inv[:2, 2] = -g[:, :2].T @ g[:, 2]
-        M = torch.as_tensor((to_grid @ to_tile_px @ inv @ to_shown)[:2].T, dtype=torch.float32)
-        grid = (xs[c0:c1, None] * M[0]) + (ys[r0:r1, None, None] * M[1] + M[2])
-        s = F.grid_sample(stack, grid[None], mode="bilinear", padding_mode="zeros",
-                          align_corners=False)[0]
+        M = (to_tile_px @ inv @ to_shown)[:2]
+        x = xs[None, c0:c1] * M[0, 0] + ys[r0:r1, None] * M[0, 1] + M[0, 2]
+        y = xs[None, c0:c1] * M[1, 0] + ys[r0:r1, None] * M[1, 1] + M[1, 2]
+        s = sample_bilinear(stack, x, y, padding="zeros")
         if untinted:
             num[:, r0:r1, c0:c1] += s[:3] if nd == 3 else s[:1]
         else:
-            tint = torch.as_tensor(tints[k], dtype=torch.float32)[:, None, None]
-            num[:, r0:r1, c0:c1].addcmul_(tint, s[:1])
+            num[:, r0:r1, c0:c1] += np.asarray(tints[k], dtype=np.float64)[:, None, None] * s[:1]
         weight[:, r0:r1, c0:c1] += s[nd:nd + 1]
         if outline:
             ink_acc[:, r0:r1, c0:c1] += s[nd + 1:nd + 2]

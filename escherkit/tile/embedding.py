@@ -21,7 +21,7 @@ import weakref
 import numpy as np
 import torch
 
-from ..groups import GroupSpec, get_group
+from ..groups import GroupSpec
 from ..groups.lattice import lattice_matrix
 from .bounds import MIN_AREA_RATIO, representable_margin
 from .mesh import TileMesh
@@ -38,6 +38,7 @@ from .tutte import (  # noqa: F401  (the system's public names, read here as bef
     TutteSystem,
     VertexRoles,
     circulation_matrix,
+    embedding_args,
     one_blas_thread,
     smooth_abs_width,
     theta_from_weights,
@@ -271,27 +272,9 @@ class OrbifoldTutte(torch.nn.Module):
     def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto",
                  weight_range=WEIGHT_RANGE):
         super().__init__()
-        if not isinstance(mesh, TileMesh):
-            raise ValueError(f"mesh: expected a TileMesh (escherkit.make_mesh), got "
-                             f"{type(mesh).__name__}")
-        group = get_group(group)
-        if group.is_deformed:
-            raise ValueError(f"OrbifoldTutte needs the canonical group, got a deformed "
-                             f"{group.name}: solve with group.base and map the tile by "
-                             "group.linear (V @ A.T; the embedding is affine-covariant)")
-        weight_range_bounds(weight_range)  # validates
-        self.weight_range = tuple(float(x) for x in weight_range)
-        if laplacian not in ("auto", "directed", "symmetric", "balanced"):
-            raise ValueError("laplacian: expected 'auto', 'directed', 'symmetric' or "
-                             f"'balanced', got {laplacian!r}")
-        if mesh.group != group.name:
-            raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
-                             f"{group.name!r}")
-        self.mesh, self.group = mesh, group
-        self.system = tutte_system(mesh, group)
-        if laplacian == "auto":
-            laplacian = "balanced" if len(self.system.roles.gauge) else "directed"
-        self.laplacian = laplacian
+        self.mesh, self.group, self.system, self.laplacian, self.weight_range = \
+            embedding_args(mesh, group, laplacian, weight_range, "OrbifoldTutte")
+        group, laplacian = self.group, self.laplacian
         self.theta = torch.nn.Parameter(torch.zeros(mesh.n_edges, dtype=torch.float64))
         if laplacian == "balanced":
             C = circulation_matrix(mesh, group).tocoo()

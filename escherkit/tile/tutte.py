@@ -738,3 +738,75 @@ def smooth_abs_width(weight_range=WEIGHT_RANGE) -> float:
     """The width ``d`` of the smoothed ``|c|`` of the balanced Laplacian: ``0.2 lo`` (so
     that every weight stays above ``0.8 lo``; :data:`SMOOTH_ABS` for the paper's range)."""
     return 0.2 * weight_range_bounds(weight_range)[0]
+
+
+LAPLACIANS = ("auto", "directed", "symmetric", "balanced")
+"""The Laplacians of an embedding (see :class:`~escherkit.tile.embedding.OrbifoldTutte`)."""
+
+
+def embedding_args(mesh: TileMesh, group: GroupSpec | str, laplacian: str, weight_range,
+                   what: str) -> tuple:
+    """``(mesh, group, system, laplacian, weight_range)`` of an embedding of ``mesh`` (the
+    arguments of :class:`TutteMap` and :class:`~escherkit.tile.embedding.OrbifoldTutte`,
+    ``what``) checked: ValueError for anything but a TileMesh of the canonical ``group``, a
+    valid weight range and a Laplacian of :data:`LAPLACIANS` ("auto" resolved: balanced for
+    the translation groups, else directed)."""
+    if not isinstance(mesh, TileMesh):
+        raise ValueError(f"mesh: expected a TileMesh (escherkit.make_mesh), got "
+                         f"{type(mesh).__name__}")
+    group = get_group(group)
+    if group.is_deformed:
+        raise ValueError(f"{what} needs the canonical group, got a deformed "
+                         f"{group.name}: solve with group.base and map the tile by "
+                         "group.linear (V @ A.T; the embedding is affine-covariant)")
+    weight_range_bounds(weight_range)  # validates
+    if laplacian not in LAPLACIANS:
+        raise ValueError("laplacian: expected 'auto', 'directed', 'symmetric' or "
+                         f"'balanced', got {laplacian!r}")
+    if mesh.group != group.name:
+        raise ValueError(f"mesh was made for group {mesh.group!r}, got group "
+                         f"{group.name!r}")
+    system = tutte_system(mesh, group)
+    if laplacian == "auto":
+        laplacian = "balanced" if len(system.roles.gauge) else "directed"
+    return mesh, group, system, laplacian, tuple(float(x) for x in weight_range)
+
+
+class TutteMap:
+    """The tile of ``mesh`` as a numpy function of its parameters: what
+    :class:`~escherkit.tile.embedding.OrbifoldTutte` computes, without torch or autograd
+    (the saved tile of the outline fit, the inverse's check of it).
+
+    ``laplacian`` and ``weight_range`` as OrbifoldTutte's ("auto": balanced for the
+    translation groups, else directed).  ``tile_map(theta, potential=None)`` -> (n, 2)
+    float64 positions in the group's canonical frame; ``potential`` (F,) the balanced
+    Laplacian's face potential (None: zero).  It has the attributes of an embedding that
+    :func:`~escherkit.tile.inverse.tile_parameters` reads (``mesh``, ``group``,
+    ``system``, ``laplacian``, ``weight_range``).
+    """
+
+    def __init__(self, mesh: TileMesh, group: GroupSpec | str, laplacian: str = "auto",
+                 weight_range=WEIGHT_RANGE):
+        self.mesh, self.group, self.system, self.laplacian, self.weight_range = \
+            embedding_args(mesh, group, laplacian, weight_range, "TutteMap")
+        self.lo, self.span = weight_range_bounds(self.weight_range)
+        self.circulation = (circulation_matrix(mesh, self.group)
+                            if self.laplacian == "balanced" else None)
+
+    def weights(self, theta, potential=None) -> np.ndarray:
+        """The Laplacian's weights (E,) for ``theta`` (E,) (and the potential)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.shape != (self.mesh.n_edges,) or not np.all(np.isfinite(theta)):
+            raise ValueError(f"theta: expected {self.mesh.n_edges} finite numbers, got shape "
+                             f"{theta.shape}")
+        w = self.lo + self.span / (1.0 + np.exp(-theta))
+        if self.laplacian in ("symmetric", "balanced"):
+            w = 0.5 * (w + w[self.system.reverse])
+        if self.circulation is not None and potential is not None:
+            c = self.circulation @ np.asarray(potential, dtype=np.float64)
+            d = smooth_abs_width(self.weight_range)
+            w = w + (np.sqrt(c * c + d * d) - d) + c
+        return w
+
+    def __call__(self, theta, potential=None) -> np.ndarray:
+        return self.system.solve(self.weights(theta, potential))
