@@ -59,7 +59,11 @@ def _size(height, width) -> tuple[int, int]:
 
 
 def _texture(tex) -> np.ndarray:
-    tex = np.asarray(tex, dtype=np.float64)
+    """(C, Ht, Wt) float: float32 kept (the pictures' channels, half the memory traffic of
+    the lookups), anything else as float64."""
+    tex = np.asarray(tex)
+    if tex.dtype != np.float32:
+        tex = tex.astype(np.float64)
     if tex.ndim != 3 or min(tex.shape) < 1:
         raise ValueError(f"texture: expected shape (C, Ht, Wt), got {tex.shape}")
     return tex
@@ -315,41 +319,40 @@ def mip_level(uv_da, tex_height: int, tex_width: int, num_levels: int) -> np.nda
 
 def _bilinear(img: np.ndarray, ix: np.ndarray, iy: np.ndarray, padding: str) -> np.ndarray:
     """Bilinear lookup at source-texel coordinates (texel i's centre at i), as
-    grid_sample's kernel after unnormalising; (C, *ix.shape)."""
+    grid_sample's kernel after unnormalising; (C, *ix.shape), in ``img``'s dtype.
+
+    "zeros" is "border" on the image with a border of zero texels around it: outside the
+    image every texel is 0, so clamping into the grown image changes no value."""
     if padding not in PADDINGS:
         raise ValueError(f"padding: expected one of {PADDINGS}, got {padding!r}")
-    channels, h, w = img.shape
     ix, iy = np.broadcast_arrays(np.asarray(ix, dtype=np.float64),
                                  np.asarray(iy, dtype=np.float64))
     shape = ix.shape
     ix, iy = ix.reshape(-1), iy.reshape(-1)
     if not (np.isfinite(ix).all() and np.isfinite(iy).all()):
         raise ValueError("coordinates: expected finite values, got NaN or infinity")
-    if padding == "border":
-        ix = np.clip(ix, 0.0, w - 1.0)
-        iy = np.clip(iy, 0.0, h - 1.0)
+    if padding == "zeros":
+        img = np.pad(img, ((0, 0), (1, 1), (1, 1)))
+        ix, iy = ix + 1.0, iy + 1.0
+    channels, h, w = img.shape
+    ix = np.clip(ix, 0.0, w - 1.0)
+    iy = np.clip(iy, 0.0, h - 1.0)
     x0, y0 = np.floor(ix), np.floor(iy)
-    x1, y1 = x0 + 1.0, y0 + 1.0
-    wx0, wx1 = x1 - ix, ix - x0
-    wy0, wy1 = y1 - iy, iy - y0
-    if padding == "zeros":  # texels outside weigh 0 (as grid_sample's bounds test)
-        wx0 = np.where((x0 >= 0) & (x0 <= w - 1), wx0, 0.0)
-        wx1 = np.where((x1 >= 0) & (x1 <= w - 1), wx1, 0.0)
-        wy0 = np.where((y0 >= 0) & (y0 <= h - 1), wy0, 0.0)
-        wy1 = np.where((y1 >= 0) & (y1 <= h - 1), wy1, 0.0)
-    # indices clamped into the image: a clamped corner has weight 0 (border: only x1 = w
-    # or y1 = h, where ix = w - 1, iy = h - 1 exactly); float bounds (numpy's clip of a
-    # float array with int bounds is 20x slower)
-    c0 = np.clip(x0, 0.0, w - 1.0).astype(np.int64)
-    c1 = np.clip(x1, 0.0, w - 1.0).astype(np.int64)
-    r0 = np.clip(y0, 0.0, h - 1.0).astype(np.int64) * w
-    r1 = np.clip(y1, 0.0, h - 1.0).astype(np.int64) * w
+    fx = (ix - x0).astype(img.dtype)
+    fy = (iy - y0).astype(img.dtype)
+    # the upper corner clamped into the image: it has weight 0 there (ix = w - 1 exactly)
+    c0 = x0.astype(np.int64)
+    r0 = y0.astype(np.int64)
+    dc = (c0 < w - 1).astype(np.int64)
+    dr = (r0 < h - 1).astype(np.int64) * w
+    i00 = r0 * w + c0
     flat = img.reshape(channels, h * w)
-    out = np.take(flat, r0 + c0, axis=1) * (wx0 * wy0)
-    out += np.take(flat, r0 + c1, axis=1) * (wx1 * wy0)
-    out += np.take(flat, r1 + c0, axis=1) * (wx0 * wy1)
-    out += np.take(flat, r1 + c1, axis=1) * (wx1 * wy1)
-    return out.reshape(channels, *shape)
+    top = np.take(flat, i00, axis=1)
+    top += (np.take(flat, i00 + dc, axis=1) - top) * fx
+    bottom = np.take(flat, i00 + dr, axis=1)
+    bottom += (np.take(flat, i00 + dr + dc, axis=1) - bottom) * fx
+    top += (bottom - top) * fy
+    return top.reshape(channels, *shape)
 
 
 def sample_bilinear(img, x, y, padding: str = "border") -> np.ndarray:

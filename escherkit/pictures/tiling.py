@@ -999,9 +999,12 @@ def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, e
     xmin, xmax, ymin, ymax = extent
     ppu = min(W / (xmax - xmin), H / (ymax - ymin))
     outline = stack.shape[0] > nd + 1
-    num = np.zeros((3, H, W))
-    weight = np.zeros((1, H, W))
-    ink_acc = np.zeros((1, H, W)) if outline else None
+    num = np.zeros((3, H, W), dtype=np.float32)
+    weight = np.zeros((1, H, W), dtype=np.float32)
+    ink_acc = np.zeros((1, H, W), dtype=np.float32) if outline else None
+    # zero texels around the tile image: "border" lookups in it are the "zeros" lookups
+    # of the image (one pad for all the copies), tile pixel x at x + 1
+    padded = np.pad(stack, ((0, 0), (1, 1), (1, 1)))
     # output pixel (px, py) -> shown point -> tile frame -> tile pixel
     to_shown = np.array([[1 / ppu, 0, xmin], [0, -1 / ppu, ymax], [0, 0, 1]])
     to_tile_px = np.array([[ppu, 0, -ppu * tile.origin[0]], [0, -ppu, ppu * tile.origin[1]],
@@ -1024,13 +1027,13 @@ def _place_copies(stack, nd: int, tile: TileImage, V: np.ndarray, maps, tints, e
         inv[:2, :2] = g[:, :2].T
         inv[:2, 2] = -g[:, :2].T @ g[:, 2]
         M = (to_tile_px @ inv @ to_shown)[:2]
-        x = xs[None, c0:c1] * M[0, 0] + ys[r0:r1, None] * M[0, 1] + M[0, 2]
-        y = xs[None, c0:c1] * M[1, 0] + ys[r0:r1, None] * M[1, 1] + M[1, 2]
-        s = sample_bilinear(stack, x, y, padding="zeros")
+        x = xs[None, c0:c1] * M[0, 0] + ys[r0:r1, None] * M[0, 1] + (M[0, 2] + 1.0)
+        y = xs[None, c0:c1] * M[1, 0] + ys[r0:r1, None] * M[1, 1] + (M[1, 2] + 1.0)
+        s = sample_bilinear(padded, x, y, padding="border")
         if untinted:
             num[:, r0:r1, c0:c1] += s[:3] if nd == 3 else s[:1]
         else:
-            num[:, r0:r1, c0:c1] += np.asarray(tints[k], dtype=np.float64)[:, None, None] * s[:1]
+            num[:, r0:r1, c0:c1] += np.asarray(tints[k], dtype=np.float32)[:, None, None] * s[:1]
         weight[:, r0:r1, c0:c1] += s[nd:nd + 1]
         if outline:
             ink_acc[:, r0:r1, c0:c1] += s[nd + 1:nd + 2]
