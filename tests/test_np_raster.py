@@ -268,3 +268,17 @@ def test_the_module_imports_without_torch():
             "assert 'torch' not in sys.modules and abs(a.sum() - 12.5) < 1e-9")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
+
+
+def test_render_mesh_looks_colours_up_in_chunks_that_change_nothing(monkeypatch):
+    """The per-pixel lookups go a chunk of pixels at a time (bounded memory on a large
+    picture): any chunk size gives the same image, bit for bit."""
+    mesh, V = _tile("632", 3)
+    cam, h, w = _cameras(V)[1]
+    px = cam.to_pixels(V, h, w)[0].numpy()
+    tex = np.random.default_rng(5).random((3, 40, 56))
+    whole = npr.render_mesh(px, mesh.faces, mesh.uv, tex, h, w)[0]
+    monkeypatch.setattr(npr, "LOOKUP_CHUNK", 37)
+    chunked = npr.render_mesh(px, mesh.faces, mesh.uv, tex, h, w)[0]
+    assert (whole > 0).sum() > 37 * 10   # many chunks
+    np.testing.assert_array_equal(chunked, whole)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 PADDINGS = ("border", "zeros")
+#: Pixels whose colour :func:`render_mesh` looks up at once (bounds its memory).
+LOOKUP_CHUNK = 1 << 20
 
 
 def _verts(verts_px) -> np.ndarray:
@@ -491,8 +493,13 @@ def render_mesh(verts_px, faces, uv, texture, height: int,
     filled = np.where(tri_id >= 0, tri_id, fringe).reshape(-1)
     table = face_uv_maps(verts, faces, uv, levels[0].shape[1:])
     image = np.zeros((levels[0].shape[0], height * width))
-    at = np.flatnonzero(alpha.reshape(-1) > 0)
-    if at.size and faces.shape[0]:
+    covered = np.flatnonzero(alpha.reshape(-1) > 0)
+    if not faces.shape[0]:
+        covered = covered[:0]
+    # the lookups a chunk of pixels at a time: their temporaries (a dozen float64 arrays
+    # a pixel) stay bounded however large the image
+    for start in range(0, covered.size, LOOKUP_CHUNK):
+        at = covered[start:start + LOOKUP_CHUNK]
         ox, oy, u0, v0, j00, j01, j10, j11, lod = np.take(
             table, np.maximum(np.take(filled, at), 0), axis=0).T
         dx = (at % width + 0.5) - ox

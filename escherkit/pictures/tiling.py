@@ -914,14 +914,20 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     num, weight, ink_acc, placed = _place_copies(stack, nd, tile, V, maps, tints, extent,
                                                  (H, W), width, colouring == "none")
     if outline:
-        num += _rgb(outline_colour)[:, None, None] * ink_acc
+        num += _rgb(outline_colour).astype(np.float32)[:, None, None] * ink_acc
     # 4. exact coverage of the union of the copies (their shared sides cancel), paper
     #    where no copy reaches; inside, colours are the resampled copies' weighted mean
-    cov = _union_coverage(mesh, placed, H, W)
-    paper = _rgb(background)[:, None, None]
-    mean = np.where(weight > 1e-4, num / np.maximum(weight, 1e-4), paper)
-    image = cov * mean + (1 - cov) * paper
-    image = np.ascontiguousarray(np.moveaxis(np.clip(image, 0, 1), 0, -1), dtype=np.float32)
+    #    (in float32, in place: at 8192 x 8192 each float64 colour array is 1.6 GB)
+    cov = _union_coverage(mesh, placed, H, W).astype(np.float32)
+    paper = _rgb(background).astype(np.float32)[:, None, None]
+    np.maximum(weight, 1e-4, out=weight)
+    image = np.where(weight > 1e-4, num / weight, paper)
+    del num
+    image -= paper
+    image *= cov
+    image += paper
+    np.clip(image, 0, 1, out=image)
+    image = np.ascontiguousarray(np.moveaxis(image, 0, -1))
     if dtype == "uint8":
         return np.round(image * 255).astype(np.uint8)
     return image
