@@ -11,11 +11,15 @@ import sys
 import threading
 from pathlib import Path
 
+import escherkit as ek
+
 # numpy and SciPy only here: the escherize command, groups, --help and every check of the
-# arguments run without torch (its import takes about 2 s); the commands that need it
-# (generate, the render loop, render-tiling, sweep) import their part where they start
+# arguments run without torch (its import takes about 2 s).  The commands that need it
+# (generate, the render loop, render-tiling, sweep) call the package's public names
+# (ek.optimize, ek.load_run, ek.sweep), which bind their module on first use.
 from .data.picture import load_picture
-from .fit.configs import OptimizeConfig, legacy_config
+from .experiments import RESULTS
+from .fit.configs import OptimizeConfig, legacy_config, resolve_device
 from .fit.escherize import FitConfig, escherize_groups, is_picture, save_fit, shape_groups
 from .fit.outline import load_outline, picture_outline
 from .groups import get_group, group_names
@@ -311,9 +315,7 @@ def _main(args) -> int:
                 device = _config_from(shared, {"kind": "image", "target": args.target},
                                       check_files=False).device
                 if device not in ("auto", "cpu"):  # the fit runs on the CPU; a named
-                    from .fit.optimize import resolve_device  # device must still exist
-
-                    resolve_device(device)
+                    resolve_device(device)         # device must still exist
             except BAD_INPUT as err:
                 return _error(err)
             return _escherize_claimed(args)
@@ -329,9 +331,7 @@ def _main(args) -> int:
         return 2
     try:
         config = _config_from(args, spec)
-        from .fit.optimize import optimize
-
-        result = optimize(config, out_dir=args.out, resume=args.resume,
+        result = ek.optimize(config, out_dir=args.out, resume=args.resume,
                           overwrite=args.overwrite)
     except BAD_INPUT as err:
         return _error(err)
@@ -448,15 +448,13 @@ def _picture_size(text: str) -> tuple[int, int]:
 
 
 def _render_tiling(args) -> int:
-    from .fit.runs import load_run
-
     H, W = _picture_size(args.size)
     if args.colouring not in COLOURINGS:
         raise ValueError(f"--colouring: expected one of {COLOURINGS}, got {args.colouring!r}")
     for name, value in (("--cells", args.cells), ("--cell-size", args.cell_size)):
         if value is not None and not value > 0:
             raise ValueError(f"{name}: expected a positive number, got {value}")
-    run = load_run(args.run_dir)
+    run = ek.load_run(args.run_dir)
     name = f"tiling_{W}.png" if W == H else f"tiling_{W}x{H}.png"
     out = Path(args.out) if args.out else run.run_dir / name
     if not out.parent.is_dir():
@@ -470,10 +468,8 @@ def _render_tiling(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .experiments.sweep import RESULTS, sweep
-
     try:
-        df = sweep(args.spec, args.out, address=args.address, workers=args.workers,
+        df = ek.sweep(args.spec, args.out, address=args.address, workers=args.workers,
                    return_files=args.return_files)
     except (TypeError, *BAD_INPUT) as err:
         return _error(err)

@@ -69,7 +69,9 @@ def test_imports_point_down_the_wing_order_and_none_hides_in_a_function():
             if tw not in WINGS and tw != "<top>":
                 tw = "<top>"
             if wing == "<top>":
-                continue  # the edge (cli, package namespace) may import any wing
+                if in_function:   # the edge (cli, package namespace) may import any wing,
+                    bad.append(where + " (inside a function)")   # at its top
+                continue
             if tw == "<top>":
                 bad.append(where + " (a wing imports the top level)")
             elif WINGS.index(tw) > WINGS.index(wing):

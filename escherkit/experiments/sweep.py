@@ -40,12 +40,12 @@ from ..fit.optimize import CHECKPOINT, OptimizeConfig, optimize
 from ..fit.runs import load_run
 from ..io.atomic import atomic_open, atomic_write_text
 from ..io.runfolder import is_finished
+from . import RESULTS
 from .metrics import tile_metrics
 
 __all__ = ["expand", "load_metrics", "run_name", "sweep"]
 
 STATE = "sweep.json"
-RESULTS = "results.csv"
 METRICS = "metrics.json"
 ATTEMPT = "attempt.json"
 ERROR = "error.txt"

@@ -23,7 +23,7 @@ from ..tile.tutte import WEIGHT_RANGE, weight_range_bounds
 
 __all__ = ["LAPLACIANS", "LIMITS", "OUTLINE_KEYS", "TARGET_KINDS", "OptimizeConfig",
            "check_bool", "check_choice", "check_device", "check_int", "check_number",
-           "check_weight_range", "config_dict", "legacy_config"]
+           "check_weight_range", "config_dict", "legacy_config", "resolve_device"]
 
 
 def _is_int(value) -> bool:
@@ -127,7 +127,7 @@ def check_device(device) -> str:
     """``device`` if it is ``"auto"`` or a torch device string (e.g. "cpu", "cuda:0"), else
     a ValueError.  Read without torch (a config is checked before torch is imported);
     whether the device exists on this machine is checked by
-    :func:`~escherkit.fit.optimize.resolve_device`."""
+    :func:`resolve_device`."""
     if not isinstance(device, str):
         raise ValueError(f"device: expected a string such as 'auto', 'cpu' or 'cuda', got "
                          f"{device!r}")
@@ -135,6 +135,33 @@ def check_device(device) -> str:
         return device
     raise ValueError(f"device: expected 'auto', 'cpu', 'cuda' or 'cuda:N' (a torch device), "
                      f"got {device!r}")
+
+
+def resolve_device(device: str):
+    """The torch device a run uses: ``"auto"`` is CUDA when available, else the CPU.
+
+    Raises ValueError for a CUDA (or MPS) device that this machine does not have.  torch
+    is imported here, when a device is resolved: checking a config needs no torch.
+    """
+    check_device(device)
+    import torch
+
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} was asked for, but CUDA is not available on "
+                             "this machine; use device 'cpu' or 'auto'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: this machine has "
+                             f"{torch.cuda.device_count()} CUDA device(s)")
+    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None)
+                                    and torch.backends.mps.is_available()):
+        raise ValueError(f"device {device!r} was asked for, but MPS is not available")
+    elif dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device {device!r}: expected 'auto', 'cpu', 'cuda' or 'mps'")
+    return dev
 
 
 def _check_guidance_spec(spec, check_files: bool) -> None:

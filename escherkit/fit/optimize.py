@@ -63,6 +63,7 @@ from .configs import (  # noqa: F401  (the run's config lives in configs; read h
     OptimizeConfig,
     check_device,
     legacy_config,
+    resolve_device,
 )
 from .outline import load_outline, procrustes_loss, target_samples
 from .results import OptimizeResult, tile_picture, write_run
@@ -71,30 +72,6 @@ CHECKPOINT = "checkpoint.pt"
 #: What a checkpoint holds (plain types and tensors only: it loads with weights_only=True).
 CHECKPOINT_KEYS = ("step", "theta", "phi", "texture_logits", "optimizer", "generator",
                    "history", "config")
-def resolve_device(device: str) -> torch.device:
-    """The torch device a run uses: ``"auto"`` is CUDA when available, else the CPU.
-
-    Raises ValueError for a CUDA (or MPS) device that this machine does not have.
-    """
-    check_device(device)
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {device!r} was asked for, but CUDA is not available on "
-                             "this machine; use device 'cpu' or 'auto'")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise ValueError(f"device {device!r}: this machine has "
-                             f"{torch.cuda.device_count()} CUDA device(s)")
-    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None)
-                                    and torch.backends.mps.is_available()):
-        raise ValueError(f"device {device!r} was asked for, but MPS is not available")
-    elif dev.type not in ("cpu", "cuda", "mps"):
-        raise ValueError(f"device {device!r}: expected 'auto', 'cpu', 'cuda' or 'mps'")
-    return dev
-
-
 def make_guidance(spec: dict, device="cpu", generator: torch.Generator | None = None):
     """Build the guidance that ``spec`` (``OptimizeConfig.guidance``) describes."""
 
