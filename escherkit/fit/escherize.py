@@ -75,7 +75,6 @@ import math
 import os
 import sys
 import time
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,10 +89,9 @@ from ..tile.bounds import MAX_EXTENT_RATIO
 from ..tile.checks import check_tile
 from ..tile.mesh import TileMesh, _shape_corners, make_mesh
 from ..tile.tutte import (
-    circulation_matrix,
-    smooth_abs_width,
+    TutteMap,
+    shared_circulation,
     tutte_system,
-    weight_range_bounds,
 )
 from . import setup_cache
 from .boundary import _is_simple, lattice_gradient, lattice_map, refine_boundary
@@ -356,7 +354,7 @@ def _setup(group: str, resolution: int):
     else:
         mesh, space = found
     if len(tutte_system(mesh, g).roles.gauge):
-        _circulation(mesh, g.name)
+        shared_circulation(mesh, g.name)
     return mesh, space
 
 
@@ -399,17 +397,6 @@ def _from_cache(g: GroupSpec, resolution: int, z: dict | None):
     except (KeyError, ValueError, TypeError, IndexError):
         return None
     return mesh, space
-
-
-_CIRCULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _circulation(mesh: TileMesh, group: str) -> sp.csr_matrix:
-    """The circulation matrix (E, F) of the balanced Laplacian on ``mesh``, made once per
-    mesh."""
-    if mesh not in _CIRCULATIONS:
-        _CIRCULATIONS[mesh] = circulation_matrix(mesh, group).tocsr()
-    return _CIRCULATIONS[mesh]
 
 
 def _target_at(Wd: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -979,30 +966,19 @@ class _Tile:
     def __init__(self, stage: _Stage, cfg: FitConfig):
         g = stage.group
         self.mesh, self.loop, self.kind = stage.mesh, stage.space.loop, stage.kind
-        self.system = tutte_system(stage.mesh, g)
-        self.lo, self.span = weight_range_bounds(cfg.weight_range)
-        self.smooth = smooth_abs_width(cfg.weight_range)
-        # the translation groups' Laplacian is the balanced one (OrbifoldTutte "auto"):
-        # symmetric weights of theta, plus |c| + c for the potential's co-boundary c
-        self.balanced = bool(len(self.system.roles.gauge))
-        self.C = _circulation(stage.mesh, g.name) if (
-            cfg.potential and self.balanced) else None
+        # the weights as OrbifoldTutte's "auto" makes them (TutteMap): the translation
+        # groups' Laplacian is the balanced one, symmetric weights of theta plus |c| + c
+        # for the potential's co-boundary c (fitted when cfg.potential)
+        self.map = TutteMap(stage.mesh, g, weight_range=cfg.weight_range)
+        self.system = self.map.system
+        self.balanced = self.map.laplacian == "balanced"
+        self.C = self.map.circulation if cfg.potential else None
         self.reverse = self.system.reverse
         self.n_lat = n_lattice_params(g) if cfg.lattice else 0
         self.root_area = math.sqrt(abs(g.area))   # of the tile, whatever its lattice map
 
     def weights(self, theta, phi):
-        sig = 1.0 / (1.0 + np.exp(-theta))
-        w = self.lo + self.span * sig
-        cache = {"dsig": self.span * sig * (1.0 - sig)}
-        if self.balanced:
-            w = 0.5 * (w + w[self.reverse])
-            if self.C is not None and phi is not None:
-                c = self.C @ phi
-                root = np.sqrt(c * c + self.smooth ** 2)
-                w = w + (root - self.smooth) + c
-                cache["dc"] = c / root + 1.0
-        return w, cache
+        return self.map.weights_and_partials(theta, phi if self.C is not None else None)
 
     def weights_vjp(self, gw, cache):
         """(g_theta, g_phi) from the gradient in the weights."""

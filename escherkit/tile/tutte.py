@@ -667,6 +667,7 @@ class Factorization:
 
 
 _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_CIRCULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def tutte_system(mesh: TileMesh, group: GroupSpec | str) -> TutteSystem:
@@ -734,6 +735,14 @@ range, ``0.2 lo`` for a range ``(lo, hi)``: :func:`smooth_abs_width`): even (so 
 >= 0.8 lo > 0`` since ``sqrt(c^2 + d^2) + c > 0``."""
 
 
+def shared_circulation(mesh: TileMesh, group: GroupSpec | str) -> sp.csr_matrix:
+    """:func:`circulation_matrix` of ``mesh`` (made for ``group``), made once while the
+    mesh lives and shared (read only) by its tile maps and the outline fit."""
+    if mesh not in _CIRCULATIONS:
+        _CIRCULATIONS[mesh] = circulation_matrix(mesh, group).tocsr()
+    return _CIRCULATIONS[mesh]
+
+
 def smooth_abs_width(weight_range=WEIGHT_RANGE) -> float:
     """The width ``d`` of the smoothed ``|c|`` of the balanced Laplacian: ``0.2 lo`` (so
     that every weight stays above ``0.8 lo``; :data:`SMOOTH_ABS` for the paper's range)."""
@@ -790,7 +799,8 @@ class TutteMap:
         self.mesh, self.group, self.system, self.laplacian, self.weight_range = \
             embedding_args(mesh, group, laplacian, weight_range, "TutteMap")
         self.lo, self.span = weight_range_bounds(self.weight_range)
-        self.circulation = (circulation_matrix(mesh, self.group)
+        self.smooth = smooth_abs_width(self.weight_range)
+        self.circulation = (shared_circulation(mesh, self.group)
                             if self.laplacian == "balanced" else None)
 
     def weights(self, theta, potential=None) -> np.ndarray:
@@ -799,14 +809,25 @@ class TutteMap:
         if theta.shape != (self.mesh.n_edges,) or not np.all(np.isfinite(theta)):
             raise ValueError(f"theta: expected {self.mesh.n_edges} finite numbers, got shape "
                              f"{theta.shape}")
-        w = self.lo + self.span / (1.0 + np.exp(-theta))
+        potential = None if potential is None else np.asarray(potential, dtype=np.float64)
+        return self.weights_and_partials(theta, potential)[0]
+
+    def weights_and_partials(self, theta: np.ndarray, potential: np.ndarray | None):
+        """``(w, partials)``: the weights of float64 ``theta`` (unchecked: the outline
+        fit's step) and what their vector-Jacobian product needs, ``partials["dsig"]``
+        (dw/dtheta before the symmetrisation) and, with a potential, ``partials["dc"]``
+        (dw/dc of the smoothed ``|c| + c``)."""
+        sig = 1.0 / (1.0 + np.exp(-theta))
+        w = self.lo + self.span * sig
+        partials = {"dsig": self.span * sig * (1.0 - sig)}
         if self.laplacian in ("symmetric", "balanced"):
             w = 0.5 * (w + w[self.system.reverse])
         if self.circulation is not None and potential is not None:
-            c = self.circulation @ np.asarray(potential, dtype=np.float64)
-            d = smooth_abs_width(self.weight_range)
-            w = w + (np.sqrt(c * c + d * d) - d) + c
-        return w
+            c = self.circulation @ potential
+            root = np.sqrt(c * c + self.smooth ** 2)
+            w = w + (root - self.smooth) + c
+            partials["dc"] = c / root + 1.0
+        return w, partials
 
     def __call__(self, theta, potential=None) -> np.ndarray:
         return self.system.solve(self.weights(theta, potential))
