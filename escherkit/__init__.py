@@ -47,8 +47,8 @@ _LAZY = {
     **{n: ("tile.checks", n) for n in
        ("TileReport", "check_tile", "signed_areas", "tile_copies", "tiling_overlap_gap")},
     **{n: ("tile.embedding", n) for n in
-       ("OrbifoldTutte", "TutteSystem", "random_theta", "theta_from_weights",
-        "weights_from_theta")},
+       ("OrbifoldTutte", "random_theta", "weights_from_theta")},
+    **{n: ("tile.tutte", n) for n in ("TutteSystem", "theta_from_weights")},
     **{n: ("tile.mesh", n) for n in ("TileMesh", "make_mesh")},
 }
 

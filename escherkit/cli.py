@@ -332,7 +332,7 @@ def _main(args) -> int:
     try:
         config = _config_from(args, spec)
         result = ek.optimize(config, out_dir=args.out, resume=args.resume,
-                          overwrite=args.overwrite)
+                             overwrite=args.overwrite)
     except BAD_INPUT as err:
         return _error(err)
     except KeyboardInterrupt:
@@ -470,7 +470,7 @@ def _render_tiling(args) -> int:
 def _sweep(args) -> int:
     try:
         df = ek.sweep(args.spec, args.out, address=args.address, workers=args.workers,
-                   return_files=args.return_files)
+                      return_files=args.return_files)
     except (TypeError, *BAD_INPUT) as err:
         return _error(err)
     except KeyboardInterrupt:

@@ -150,7 +150,7 @@ def test_the_numpy_side_imports_without_torch():
     code = ("import sys; import escherkit as ek; import escherkit.cli, escherkit.fit.escherize, "
             "escherkit.fit.saving, escherkit.fit.results, escherkit.pictures.tiling, "
             "escherkit.pictures.export, escherkit.tile.tutte, escherkit.data.picture; "
-            "ek.make_mesh, ek.check_tile, ek.tiling_image, ek.get_group; "
+            "ek.make_mesh, ek.check_tile, ek.tiling_image, ek.get_group, ek.TutteSystem; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('torch', 'matplotlib', 'kornia', 'diffusers')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -159,3 +159,25 @@ def test_the_numpy_side_imports_without_torch():
     code = "import escherkit as ek; ek.OrbifoldTutte; import sys; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "True", out.stderr
+
+
+def test_every_public_name_binds_on_first_use():
+    """``ek.__all__`` is what the package binds lazily, each name the object of its home
+    module; ``from escherkit import *`` gives them all (in a fresh process: an old module
+    path imported by another test rebinds its name, as it should)."""
+    code = (
+        "import importlib, escherkit as ek\n"
+        "assert set(ek.__all__) == set(ek._LAZY), set(ek.__all__) ^ set(ek._LAZY)\n"
+        "for name, (module, attr) in ek._LAZY.items():\n"
+        "    home = importlib.import_module('escherkit.' + module)\n"
+        "    assert getattr(ek, name) is (home if attr is None else getattr(home, attr)), name\n"
+        "scope = {}\n"
+        "exec('from escherkit import *', scope)\n"
+        "assert set(ek.__all__) <= set(scope)\n"
+        "try:\n"
+        "    ek.nope\n"
+        "except AttributeError as err:\n"
+        "    print(err)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "module 'escherkit' has no attribute 'nope'"

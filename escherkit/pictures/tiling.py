@@ -100,9 +100,6 @@ def texture_array(texture) -> np.ndarray:
     return np.clip(texture, 0.0, 1.0)
 
 
-texture_tensor = texture_array
-"""The name of :func:`texture_array` before the pictures left torch (it gives an array)."""
-
 
 def _rgb(colour) -> np.ndarray:
     """A colour (hex string, name, or RGB triple in [0, 1]) as a (3,) float array.
