@@ -136,11 +136,17 @@ def test_the_package_names_survive_an_old_import():
     assert isinstance(ek.optimize(cfg, progress=False), ek.OptimizeResult)
 
 
+def _fresh(code: str) -> str:
+    """What ``code`` prints in a fresh Python (which must end well)."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
 def test_importing_escherkit_warns_nothing():
     code = ("import warnings; warnings.simplefilter('error'); import escherkit as ek; "
             "ek.metrics.procrustes_distance; import escherkit.reports, escherkit.metrics")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
+    _fresh(code)
 
 
 def test_the_numpy_side_imports_without_torch():
@@ -153,12 +159,9 @@ def test_the_numpy_side_imports_without_torch():
             "ek.make_mesh, ek.check_tile, ek.tiling_image, ek.get_group, ek.TutteSystem; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('torch', 'matplotlib', 'kornia', 'diffusers')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
+    assert _fresh(code) == "[]"
     code = "import escherkit as ek; ek.OrbifoldTutte; import sys; print('torch' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.stdout.strip() == "True", out.stderr
+    assert _fresh(code) == "True"
 
 
 def test_every_public_name_binds_on_first_use():
@@ -178,6 +181,4 @@ def test_every_public_name_binds_on_first_use():
         "    ek.nope\n"
         "except AttributeError as err:\n"
         "    print(err)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "module 'escherkit' has no attribute 'nope'"
+    assert _fresh(code) == "module 'escherkit' has no attribute 'nope'"
