@@ -238,3 +238,51 @@ def test_a_text_target_is_refused_without_quoting_its_contents(tmp_path):
     huge.write_text("0 0\n1e300 0\n1e300 1e300\n0 1e300\n")
     with pytest.raises(ValueError, match="float64 can square"):
         load_outline(huge)
+
+
+def _thread_outline():
+    """A unit square with a thread of width 0.01 standing on its top side (ccw)."""
+    return np.array([[0, 0], [0.5, 0], [1, 0], [1, 0.5], [1, 1], [0.505, 1], [0.505, 1.3],
+                     [0.5, 1.6], [0.495, 1.3], [0.495, 1], [0, 1], [0, 0.5]], float)
+
+
+def test_thinness_is_zero_on_a_wide_outline_and_its_gradient_matches_differences():
+    from escherkit.fit.outline import thinness_value_grad
+    square = np.array([[0, 0], [0.5, 0], [1, 0], [1, 1], [0.5, 1], [0, 1]], float)
+    value, grad = thinness_value_grad(square, 0.1, math.radians(10))
+    assert value == 0.0 and not grad.any()
+    P = _thread_outline()
+    for angle in (0.0, math.radians(10)):
+        value, grad = thinness_value_grad(P, 0.1, angle)
+        assert value > 0
+        num = np.zeros_like(P)
+        for i in range(len(P)):
+            for j in range(2):
+                Q = P.copy()
+                Q[i, j] += 1e-7
+                up = thinness_value_grad(Q, 0.1, angle)[0]
+                Q[i, j] -= 2e-7
+                num[i, j] = (up - thinness_value_grad(Q, 0.1, angle)[0]) / 2e-7
+        np.testing.assert_allclose(grad, num, atol=1e-6 * np.abs(grad).max())
+    # the thread's two sides pushed apart lowers it; wider than ``width``: nothing left
+    wide = P.copy()
+    wide[5:7, 0] += 0.2
+    wide[8:10, 0] -= 0.2
+    assert thinness_value_grad(wide, 0.1)[0] == 0.0
+
+
+def test_thinness_counts_a_needle_tip_but_not_a_slit():
+    from escherkit.fit.outline import thinness_value_grad
+    needle = np.array([[0, 0], [1, 0], [1, 1], [0.6, 1], [0.5, 3.0], [0.4, 1], [0, 1]], float)
+    slit = np.array([[0, 0], [1, 0], [1, 1], [0.6, 1], [0.5, 0.2], [0.4, 1], [0, 1]], float)
+    angle = math.radians(10)   # the needle's tip is 5.7 degrees, the slit's 360 - 28
+    assert thinness_value_grad(needle, 1e-9, angle)[0] > 0
+    assert thinness_value_grad(slit, 1e-9, angle)[0] == 0.0
+
+
+def test_fit_config_refuses_a_negative_width_or_angle():
+    from escherkit.fit.escherize import FitConfig
+    with pytest.raises(ValueError, match="min_width"):
+        FitConfig(min_width=-0.1)
+    with pytest.raises(ValueError, match="min_angle"):
+        FitConfig(min_angle=120)

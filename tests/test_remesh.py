@@ -172,3 +172,40 @@ def test_a_fitted_tile_with_threads_remeshes_without_folding_at_rest():
     # read back from the faces, not from the rest positions
     again = mesh_from_saved(mesh_arrays(new), g, new.resolution, "params.pt")
     assert [list(s) for s in again.sides] == [list(s) for s in new.sides]
+
+
+def test_untangle_unfolds_a_folded_interior_and_holds_the_rest():
+    """Interior vertices thrown across their neighbours (a map with folded triangles):
+    untangle moves only the free vertices, and no triangle is left folded."""
+    from escherkit.tile.quality import untangle
+    g, mesh, V = random_tile("632", resolution=9, std=1.0)
+    start = V.copy()
+    rng = np.random.default_rng(3)
+    inner = np.flatnonzero(mesh.interior) if mesh.interior.dtype == bool else mesh.interior
+    moved = rng.choice(inner, 12, replace=False)
+    start[moved] += rng.normal(scale=0.3, size=(12, 2))
+    assert np.any(signed_areas(start, mesh.faces) <= 0)
+    free = np.zeros(mesh.n_vertices, dtype=bool)
+    free[inner] = True
+    out = untangle(mesh.faces, V, start, free)
+    assert np.all(signed_areas(out, mesh.faces) > 0)
+    np.testing.assert_array_equal(out[~free], start[~free])
+
+
+def test_a_spike_crowded_at_rest_gets_fold_free_rest_positions():
+    """The shipped tropical fish's threads split to the fine floor: the Tutte rest
+    positions fold in float64 there; the remesher's rest is fold-free all the same."""
+    from escherkit.tile import remesh as rm
+    data = np.load(Path(__file__).parent / "data" / "fitted_tile_with_threads.npz")
+    g = ek.get_group("2222/hexagon")
+    mesh = ek.make_mesh(g, int(data["res"]))
+    new, W = remesh_tile(mesh, data["tile"], g.deformed(data["A"]), faces=1000,
+                         floors=(rm.BOUNDARY_FLOORS[0],))
+    assert np.all(signed_areas(new.vertices, new.faces) > 0)
+    assert np.all(signed_areas(W, new.faces) > 0)
+    rest = [tuple(r) if k < len(mesh.boundary_loop) else None
+            for k, r in enumerate(new.vertices)]
+    tutte = rm._tutte(W, new.faces, rest, mean_value=True)
+    assert np.any(signed_areas(tutte, new.faces) <= 0)   # what untangle was for
+    with pytest.raises(ValueError, match="floors"):
+        remesh_tile(mesh, data["tile"], g, floors=())

@@ -109,6 +109,7 @@ from .outline import (
     resample_batch,
     resample_closed,
     target_samples,
+    thinness_value_grad,
 )
 from .saving import is_picture, save_fit, tile_from_outline
 from .workers import check_mode, worker_pool
@@ -188,6 +189,8 @@ class FitConfig:
     method: str = "tutte"
     boundary_steps: int = 60
     realize: int = 2
+    min_width: float = 0.01
+    min_angle: float = 10.0
 
     def __post_init__(self):
         for name in ("boundary_vertices", "n_samples", "offsets", "rotations", "starts",
@@ -203,6 +206,8 @@ class FitConfig:
         for name in ("lr", "lr_lattice", "lr_potential"):
             check_number(name, getattr(self, name), 0.0, low_open=True)
         check_number("lr_end", self.lr_end, 0.0)
+        check_number("min_width", self.min_width, 0.0)
+        check_number("min_angle", self.min_angle, 0.0, 90.0)
         for name in ("simple_starts", "potential", "lattice"):
             check_bool(name, getattr(self, name))
         check_int("seed", self.seed, 0, 2**63 - 9, what="an int in [0, 2**63 - 8)")
@@ -1204,14 +1209,20 @@ def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
     n = cfg.n_samples
     for run in runs:
         params = run.params()
+        width = cfg.min_width * run.tile.root_area
+        sharp = math.radians(cfg.min_angle)
         for _ in range(steps):
             _decayed(run.opt, run.steps, cfg.steps, cfg.lr_end)
             recompute = run.steps % 5 == 0 or run.shift is None
 
-            def loss(P, run=run, recompute=recompute):
+            def loss(P, run=run, recompute=recompute, width=width, sharp=sharp):
                 if recompute:
                     run.shift = best_phase(P, W)[1]
-                return procrustes_value_grad(P, W, n, run.shift)
+                value, grad = procrustes_value_grad(P, W, n, run.shift)
+                if width or sharp:
+                    v, g = thinness_value_grad(P, width, sharp)
+                    value, grad = value + v, grad + g
+                return value, grad
 
             value, g_theta, g_phi, g_lat = run.tile.value_grad(run.solve(), run.lat, loss)
             grads = [g_theta] + ([g_phi] if run.phi is not None else []) + (

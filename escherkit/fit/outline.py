@@ -25,6 +25,7 @@ the quadrature error of ``n`` points (benchmarks/bench_escherize.py prints it).
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import warnings
@@ -43,7 +44,7 @@ __all__ = [
     "PICTURE_SUFFIXES", "as_outline", "best_phase", "canonical_start", "load_outline",
     "picture_outline", "procrustes_align", "procrustes_distance", "procrustes_loss",
     "procrustes_value_grad", "resample_batch", "resample_closed", "signed_area",
-    "simplify_outline", "target_samples",
+    "simplify_outline", "target_samples", "thinness_value_grad",
 ]
 
 
@@ -527,3 +528,73 @@ def load_outline(target) -> np.ndarray:
     raise ValueError(f"target {str(path)!r}: expected a picture (.png, .jpg, .webp), an .svg "
                      f"or a polygon .txt file, got {suffix or 'no suffix'!r}")
 
+
+
+@functools.lru_cache(maxsize=16)
+def _far_pairs(b: int) -> np.ndarray:
+    """(b, b) bool: vertex i and edge k of a closed loop of b vertices share no vertex and
+    no neighbour (the edge starts two steps after i or more, and ends two before)."""
+    gap = (np.arange(b)[None, :] - np.arange(b)[:, None]) % b
+    out = (gap >= 2) & (gap <= b - 3)
+    out.flags.writeable = False
+    return out
+
+
+def thinness_value_grad(P: np.ndarray, width: float, angle: float = 0.0):
+    """How near the closed counter-clockwise outline ``P`` (b, 2) comes to a thread or a
+    needle, with its gradient: ``(value, d value / d P)``.
+
+    Two terms, both 0 on an outline with neither and smooth in ``P`` (``width`` held):
+
+    - for every vertex and every edge that is not its own or its neighbours' (the edge's
+      ends at least two steps away along the loop), the distance ``d`` from the vertex to
+      the edge: ``(1 - d / width)^2`` over the pairs nearer than ``width`` (a thread of
+      zero width costs about its length in vertices);
+    - for every vertex whose interior angle ``a`` is under ``angle`` (radians; 0: none),
+      ``(1 - a / angle)^2`` (a needle's tip; a slit, whose angle is near 2 pi, costs
+      nothing: the tile's inside is wide there).
+
+    The sum is divided by b."""
+    b = len(P)
+    value, g = 0.0, np.zeros_like(P)
+    x, y = P[:, 0], P[:, 1]
+    ex, ey = np.roll(x, -1) - x, np.roll(y, -1) - y     # edge k: P_k + t E_k, t in [0, 1]
+    rx, ry = x[:, None] - x[None, :], y[:, None] - y[None, :]   # (vertex i, edge k)
+    t = np.clip((rx * ex + ry * ey) / (ex * ex + ey * ey + 1e-300), 0.0, 1.0)
+    dx, dy = rx - t * ex, ry - t * ey
+    near = (dx * dx + dy * dy < width * width) & _far_pairs(b)
+    if near.any():
+        vi, ek = np.nonzero(near)
+        diff = np.stack([dx[vi, ek], dy[vi, ek]], axis=1)
+        dn = np.maximum(np.sqrt((diff * diff).sum(1)), 1e-300)
+        r = 1.0 - dn / width
+        value += float((r * r).sum()) / b
+        # d value / d d = -2 r / (width b); d d / d P_i = diff / d, d d / d (P_k, P_k+1) =
+        # -(1 - t, t) diff / d (the derivative through t vanishes: diff is normal to the
+        # edge where t is inside (0, 1), and t is constant where it is clipped)
+        u = (-2.0 * r / (width * b) / dn)[:, None] * diff
+        tk = t[vi, ek][:, None]
+        for k in range(2):
+            g[:, k] += (np.bincount(vi, u[:, k], b)
+                        - np.bincount(ek, (1.0 - tk[:, 0]) * u[:, k], b)
+                        - np.bincount((ek + 1) % b, tk[:, 0] * u[:, k], b))
+    if angle > 0:
+        u, v = np.roll(P, -1, axis=0) - P, np.roll(P, 1, axis=0) - P   # to next, to previous
+        cr = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+        dt = (u * v).sum(1)
+        a = np.arctan2(cr, dt)
+        a = np.where(a < 0, a + 2 * np.pi, a)           # the interior angle, in [0, 2 pi)
+        sharp = a < angle
+        if sharp.any():
+            r = 1.0 - a[sharp] / angle
+            value += float((r * r).sum()) / b
+            ga = -2.0 * r / (angle * b)                 # d value / d a
+            us, vs, cs, ds = u[sharp], v[sharp], cr[sharp], dt[sharp]
+            den = (cs * cs + ds * ds)[:, None] + 1e-300
+            da_du = (ds[:, None] * np.stack([vs[:, 1], -vs[:, 0]], 1) - cs[:, None] * vs) / den
+            da_dv = (ds[:, None] * np.stack([-us[:, 1], us[:, 0]], 1) - cs[:, None] * us) / den
+            idx = np.nonzero(sharp)[0]
+            np.add.at(g, (idx + 1) % b, ga[:, None] * da_du)
+            np.add.at(g, (idx - 1) % b, ga[:, None] * da_dv)
+            np.add.at(g, idx, -ga[:, None] * (da_du + da_dv))
+    return value, g

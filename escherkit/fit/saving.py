@@ -56,7 +56,7 @@ from ..tile.quality import (
     mesh_quality,
     texture_stretch,
 )
-from ..tile.remesh import remesh_outline, remesh_tile
+from ..tile.remesh import BOUNDARY_FLOORS, remesh_outline, remesh_tile
 from ..tile.tutte import TutteMap
 from .configs import OptimizeConfig, legacy_config
 from .outline import (
@@ -326,17 +326,27 @@ def _clean_tile(fit, how: str, tile: np.ndarray, g: GroupSpec, deformed: GroupSp
     "remesh" (:func:`~escherkit.tile.remesh.remesh_tile`) or "clean" (the regular mesh,
     its interior re-placed), turned back into parameters and checked.  ValueError where
     the inverse finds no parameters in the weight range."""
-    t0 = time.perf_counter()
-    if how == "remesh":
-        mesh, W = remesh_tile(fit.mesh, tile, deformed,
-                              faces=max(len(fit.mesh.faces), SAVED_FACES))
-    else:
-        mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
-    seconds[how] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    tile_map = TutteMap(mesh, g, weight_range=fit.config.weight_range)
-    theta, potential = tile_parameters(tile_map, W @ np.linalg.inv(fit.A).T)
-    seconds["inverse"] = time.perf_counter() - t1
+    floors = BOUNDARY_FLOORS if how == "remesh" else (None,)
+    for k in range(len(floors)):
+        t0 = time.perf_counter()
+        if how == "remesh":   # (a finer floor first; where its tile needs weights beyond
+            # the range - a thin spike's vertices, finely split - the next, coarser one)
+            mesh, W = remesh_tile(fit.mesh, tile, deformed, floors=BOUNDARY_FLOORS[k:],
+                                  faces=max(len(fit.mesh.faces), SAVED_FACES))
+        else:
+            mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
+        seconds[how] = seconds.get(how, 0.0) + time.perf_counter() - t0
+        t1 = time.perf_counter()
+        tile_map = TutteMap(mesh, g, weight_range=fit.config.weight_range)
+        try:
+            theta, potential = tile_parameters(tile_map, W @ np.linalg.inv(fit.A).T)
+        except ValueError:
+            if k == len(floors) - 1:
+                raise
+            continue
+        finally:
+            seconds["inverse"] = seconds.get("inverse", 0.0) + time.perf_counter() - t1
+        break
     V = tile_map(theta, potential) @ fit.A.T
     return mesh, theta, potential, V, check_tile(mesh, deformed, V)
 

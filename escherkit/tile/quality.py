@@ -18,7 +18,9 @@ valid tile, every iterate is a tile with no folded triangle and the same boundar
 valid for the whole tiling, and the theorem's other direction gives its weights
 (:func:`escherkit.tile.inverse.tile_parameters`).  The same minimiser, with every vertex
 free and the boundary pulled towards given points, maps the tile into a picture
-(:func:`fit_map`).
+(:func:`fit_map`).  Where no valid start exists in float64 (a Tutte embedding crowds a long
+thin spike of the tile exponentially into the side it starts from, until its triangles
+fold by round-off), :func:`untangle` finds a fold-free map from a folded start.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from .bounds import as_numpy, signed_areas, triangle_angles
 from .mesh import make_mesh
 
 __all__ = ["SLIVER_DEGREES", "clean_interior", "colour_error", "fit_map", "mesh_quality",
-           "sample_texture", "sliver_share", "texture_stretch"]
+           "sample_texture", "sliver_share", "texture_stretch", "untangle"]
 
 #: A triangle with an angle below this many degrees is a sliver.
 SLIVER_DEGREES = 5.0
@@ -445,3 +447,83 @@ def refine_tile(mesh, V, factor: int):
         lam = np.stack([l0[rows, t], l1[rows, t], l2[rows, t]], axis=1)
         W[start:start + len(t)] = np.einsum("kj,kjd->kd", lam, V[F[t]])
     return fine, W
+
+
+def untangle(F, reference, start, free, target: float = 1e-7, rounds: int = 40,
+             iterations: int = 300) -> np.ndarray:
+    """A map of the mesh ``F`` with no folded triangle, from a ``start`` (n, 2) that may
+    have some: the vertices not ``free`` (n,) bool held, the others moved.
+
+    Minimises the regularised distortion of the map from the ``reference`` triangles (n, 2,
+    every one counter-clockwise; scaled to the start's total area) to the image, per
+    triangle ``(|J|^2 + det J^2 + 1) / chi(det J, eps)`` weighted by its reference area,
+    with ``chi(D, eps) = (D + sqrt(eps^2 + D^2)) / 2``: finite and smooth for a folded
+    triangle, the barrier ``1 / det J`` as ``eps`` goes to 0 (the foldover-free maps of
+    Garanzha, Kaporin, Kudryavtseva, Protais, Ray and Sokolov, 2021).  Each round is an
+    L-BFGS minimisation at a fixed ``eps``; ``eps`` then shrinks with the progress made,
+    as in that paper, until every triangle's ``det J`` exceeds ``target`` times their mean
+    (or ``rounds`` run out).  Returns (n, 2) float64; where a triangle still folds, the
+    caller decides.
+    """
+    import scipy.optimize as so  # (0.3 s to import: only here)
+
+    F = np.asarray(F)
+    X = as_numpy(start).copy()
+    reference = as_numpy(reference)
+    reference = reference * math.sqrt(abs(signed_areas(X, F).sum())
+                                      / abs(signed_areas(reference, F).sum()))
+    Rm = np.stack([reference[F[:, 1]] - reference[F[:, 0]],
+                   reference[F[:, 2]] - reference[F[:, 0]]], axis=2)
+    A = 0.5 * np.abs(np.linalg.det(Rm))
+    M = np.linalg.inv(Rm)                           # J = D M, D the image's edge vectors
+    var = np.nonzero(np.repeat(np.asarray(free, dtype=bool), 2))[0]
+    if not len(var):
+        return X
+
+    def at(z):
+        Y = X.copy()
+        Y.ravel()[var] = z
+        return Y
+
+    def value_grad(z, eps):
+        Y = at(z)
+        J = np.stack([Y[F[:, 1]] - Y[F[:, 0]], Y[F[:, 2]] - Y[F[:, 0]]], axis=2) @ M
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        root = np.sqrt(eps * eps + det * det)
+        chi = 0.5 * (det + root)
+        neg = det < 0                  # (chi without the cancellation of det + root)
+        chi[neg] = 0.5 * eps * eps / (root[neg] - det[neg])
+        dchi = 0.5 * (1.0 + det / root)
+        N = (J * J).sum(axis=(1, 2)) + det * det + 1.0
+        cof = np.stack([np.stack([J[:, 1, 1], -J[:, 1, 0]], axis=1),
+                        np.stack([-J[:, 0, 1], J[:, 0, 0]], axis=1)], axis=1)
+        G = (2 * J + 2 * det[:, None, None] * cof) / chi[:, None, None] \
+            - (N * dchi / chi ** 2)[:, None, None] * cof
+        GD = (A[:, None, None] * G) @ M.transpose(0, 2, 1)   # d energy / d D
+        g = np.zeros_like(Y)
+        np.add.at(g, F[:, 1], GD[:, :, 0])
+        np.add.at(g, F[:, 2], GD[:, :, 1])
+        np.add.at(g, F[:, 0], -GD[:, :, 0] - GD[:, :, 1])
+        return float((A * N / chi).sum()), g.ravel()[var]
+
+    def chi(D, eps):
+        root = math.sqrt(eps * eps + D * D)
+        return 0.5 * (D + root) if D >= 0 else 0.5 * eps * eps / (root - D)
+
+    z = X.ravel()[var].copy()
+    det = signed_areas(X, F) / A
+    eps = max(1e-6, 2.0 * abs(min(float(det.min()), 0.0)))
+    previous = None
+    for _ in range(rounds):
+        res = so.minimize(value_grad, z, args=(eps,), jac=True, method="L-BFGS-B",
+                          options={"maxiter": iterations, "maxcor": 20})
+        z = res.x
+        det = signed_areas(at(z), F) / A
+        dmin = float(det.min())
+        if dmin > target * float(np.abs(det).mean()):
+            break
+        sigma = 0.1 if previous is None else max(1.0 - res.fun / previous, 0.1)
+        mu = (1.0 - sigma) * chi(dmin, eps)
+        eps = 2.0 * math.sqrt(mu * (mu - dmin)) if dmin < mu else 1e-10
+        previous = res.fun
+    return at(z)

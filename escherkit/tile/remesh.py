@@ -18,7 +18,11 @@ boundary conditions and throws the interior away:
 3. the rest positions (the mesh in the basic shape, which the embedding's boundary
    conditions and the rest texture use) are the Tutte embedding of the new connectivity
    with mean-value weights of the tile, its boundary on the basic shape's sides (the old
-   rest positions, and the midpoints of the split edges).
+   rest positions, and the midpoints of the split edges).  Any Tutte embedding crowds a
+   long thin spike of the tile exponentially into the side it starts from; where that
+   folds a triangle in float64, the next, coarser boundary floor is tried, and at the
+   last the fold-free map of :func:`~escherkit.tile.quality.untangle` (a regularised
+   distortion minimised from the crowded embedding) gives the rest positions instead.
 
 Every step keeps a valid triangulation of the same polygon (a flip only happens on a
 convex quadrilateral, an insertion splits the triangle or edge that holds the point), so
@@ -38,6 +42,7 @@ import shapely
 from ..groups import GroupSpec, get_group
 from .bounds import as_numpy, signed_areas
 from .mesh import TileMesh, mesh_from_arrays, shape_lines
+from .quality import untangle
 
 __all__ = ["remesh_outline", "remesh_tile"]
 
@@ -425,8 +430,9 @@ class _Refinement:
                 queue += range(before, len(T.tris))
                 queue.append(t)  # gone if it was split; else looked at again
 
-    def result(self, mesh: TileMesh):
-        """``(new mesh, W)``: the triangles kept, the rest positions placed."""
+    def result(self, mesh: TileMesh, rescue: bool = True):
+        """``(new mesh, W)``: the triangles kept, the rest positions placed (``rescue``:
+        made fold-free by :func:`untangle` where the Tutte embedding folds)."""
         T, rest, sides = self.T, self.rest, self.sides.sides
         F = np.array([tri for tri in T.tris if tri is not None], dtype=np.int64)
         W = np.array(T.P)
@@ -438,7 +444,7 @@ class _Refinement:
             F, W = renum[F], W[keep]
             rest = [r for r, k in zip(rest, keep) if k]
             sides = [[int(renum[v]) for v in s] for s in sides]
-        R = _rest_positions(W, F, rest)
+        R = _rest_positions(W, F, rest, rescue)
         new = mesh_from_arrays(mesh.group, R, F, resolution=mesh.resolution,
                                sides=tuple(np.array(s, dtype=np.int64) for s in sides))
         return new, W
@@ -446,7 +452,7 @@ class _Refinement:
 
 def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
                 min_angle: float = 28.0, faces: int | None = None,
-                max_vertices: int = 20000):
+                max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS):
     """A well-shaped triangulation of the valid tile ``V`` (n, 2) of ``mesh``: returns
     ``(new mesh, W)``, W (n', 2) its tile.
 
@@ -457,9 +463,10 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
     module docs).  ``min_angle`` (degrees, at most 30): the Delaunay refinement's
     target smallest angle (the outline's own sharp corners stay as they are).  ``faces``:
     about how many triangles (default that of ``mesh``); at most ``max_vertices``
-    vertices.  ``group``: the (deformed) group of the tile, by default ``mesh.group``.
-    ValueError for a tile that is not valid, or (float64 round-off) a new mesh that
-    folds at rest.
+    vertices.  ``floors``: the boundary floors tried in turn (:data:`BOUNDARY_FLOORS`):
+    a boundary edge shorter than that share of the target edge length is never split.
+    ``group``: the (deformed) group of the tile, by default ``mesh.group``.  ValueError for
+    a tile that is not valid, or (float64 round-off) a new mesh that folds at rest.
     """
     group = get_group(mesh.group if group is None else group)
     V = as_numpy(V)
@@ -469,12 +476,13 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
     if np.any(signed_areas(V, mesh.faces) <= 0):
         raise ValueError("V: expected a valid tile (every triangle counter-clockwise), got "
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded")
-    return _remesh(mesh, V[mesh.boundary_loop], group, min_angle, faces, max_vertices)
+    return _remesh(mesh, V[mesh.boundary_loop], group, min_angle, faces, max_vertices,
+                   floors)
 
 
 def remesh_outline(mesh: TileMesh, P, group: GroupSpec | str | None = None,
                    min_angle: float = 28.0, faces: int | None = None,
-                   max_vertices: int = 20000):
+                   max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS):
     """:func:`remesh_tile` from the outline alone: ``P`` (b, 2) the positions of
     ``mesh.boundary_loop``, a simple counter-clockwise polygon that meets the group's
     boundary conditions (a fitted boundary, :mod:`escherkit.fit.boundary`).  Returns
@@ -490,7 +498,7 @@ def remesh_outline(mesh: TileMesh, P, group: GroupSpec | str | None = None,
             shapely.linearrings(P)):
         raise ValueError("P: expected a simple counter-clockwise outline, got one that "
                          "crosses itself, runs clockwise or is not finite")
-    return _remesh(mesh, P, group, min_angle, faces, max_vertices)
+    return _remesh(mesh, P, group, min_angle, faces, max_vertices, floors)
 
 
 def _polygon_area(P: np.ndarray) -> float:
@@ -499,21 +507,26 @@ def _polygon_area(P: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _remesh(mesh, P, group, min_angle, faces, max_vertices):
+def _remesh(mesh, P, group, min_angle, faces, max_vertices, floors=BOUNDARY_FLOORS):
     if not 0 < min_angle <= 30:
         raise ValueError(f"min_angle: expected degrees in (0, 30], got {min_angle!r}")
-    for k, floor in enumerate(BOUNDARY_FLOORS):
+    floors = tuple(floors)
+    if not floors or not all(isinstance(f, (int, float)) and 0 < f < 1 for f in floors):
+        raise ValueError(f"floors: expected shares of the target edge length in (0, 1), got "
+                         f"{floors!r}")
+    for k, floor in enumerate(floors):
         work = _Refinement(mesh, P, group, min_angle,
                            len(mesh.faces) if faces is None else int(faces), floor)
         work.run(max_vertices)
         try:
-            return work.result(mesh)
+            return work.result(mesh, rescue=k == len(floors) - 1)
         except ValueError:  # folds at rest in float64: the boundary split less finely
-            if k == len(BOUNDARY_FLOORS) - 1:
+            if k == len(floors) - 1:
                 raise
 
 
-def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list) -> np.ndarray:
+def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list, rescue: bool = True
+                    ) -> np.ndarray:
     """Rest positions: the known ones (boundary) held, the others the Tutte embedding with
     the mean-value weights of the tile ``W`` (positive on a valid tile), or with uniform
     weights where those leave a triangle too thin for float64 at rest."""
@@ -523,6 +536,10 @@ def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list) -> np.ndarray:
         uniform = _tutte(W, F, rest, mean_value=False)
         if signed_areas(uniform, F).min() > area.min():
             R, area = uniform, signed_areas(uniform, F)
+    if area.min() <= 0 and rescue:  # crowded until it folds: a fold-free map from it
+        other = untangle(F, W, R, np.array([r is None for r in rest]))
+        if signed_areas(other, F).min() > 0:
+            R, area = other, signed_areas(other, F)
     if area.min() <= 0:  # (the exact embedding never folds: float64 round-off only)
         raise ValueError(f"the new mesh folds at rest ({int(np.sum(area <= 0))} triangles)")
     return R
