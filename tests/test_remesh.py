@@ -192,20 +192,56 @@ def test_untangle_unfolds_a_folded_interior_and_holds_the_rest():
     np.testing.assert_array_equal(out[~free], start[~free])
 
 
-def test_a_spike_crowded_at_rest_gets_fold_free_rest_positions():
-    """The shipped tropical fish's threads split to the fine floor: the Tutte rest
-    positions fold in float64 there; the remesher's rest is fold-free all the same."""
+def test_spikes_split_inside_get_well_shaped_and_fold_free_at_rest():
+    """A tile escherize fitted to skimage's horse (22x/hexagon, kept in tests/data): long
+    spikes of its outline, each lying along one straight side of the hexagon at rest.
+    The plain refinement leaves fans of slivers in them (no edge may join their two
+    sides); split inside (``spike_splits``) they are well shaped, and the rest positions,
+    which the Tutte embedding crowds until they fold in float64, are untangled."""
     from escherkit.tile import remesh as rm
-    data = np.load(Path(__file__).parent / "data" / "fitted_tile_with_threads.npz")
-    g = ek.get_group("2222/hexagon")
+    data = np.load(Path(__file__).parent / "data" / "fitted_tile_with_spikes.npz")
+    g = ek.get_group(str(data["group"]))
     mesh = ek.make_mesh(g, int(data["res"]))
-    new, W = remesh_tile(mesh, data["tile"], g.deformed(data["A"]), faces=1000,
-                         floors=(rm.BOUNDARY_FLOORS[0],))
-    assert np.all(signed_areas(new.vertices, new.faces) > 0)
+    deformed = g.deformed(data["A"])
+    plain, Wp = remesh_tile(mesh, data["tile"], deformed, faces=1000)
+    assert sliver_share(Wp, plain.faces) > 0.02
+    new, W = remesh_tile(mesh, data["tile"], deformed, faces=1000, spike_splits=True)
+    assert sliver_share(W, new.faces) <= 0.01
     assert np.all(signed_areas(W, new.faces) > 0)
-    rest = [tuple(r) if k < len(mesh.boundary_loop) else None
-            for k, r in enumerate(new.vertices)]
+    area = signed_areas(new.vertices, new.faces)
+    assert area.min() > 1e-9 * area.mean()
+    loop = set(new.boundary_loop.tolist())
+    rest = [tuple(r) if k in loop else None for k, r in enumerate(new.vertices)]
     tutte = rm._tutte(W, new.faces, rest, mean_value=True)
-    assert np.any(signed_areas(tutte, new.faces) <= 0)   # what untangle was for
+    assert signed_areas(tutte, new.faces).min() <= 0   # what untangle was for
+    # the inverse takes it: weights in the fit's range give that tile back
+    emb = OrbifoldTutte(new, g, weight_range=(0.005, 0.995))
+    theta, potential = tile_parameters(emb, W @ np.linalg.inv(data["A"]).T)
+    with torch.no_grad():
+        again = emb(torch.from_numpy(theta)).numpy() @ data["A"].T
+    assert np.abs(again - W).max() < 1e-8 * (1 + np.abs(W).max())
     with pytest.raises(ValueError, match="floors"):
-        remesh_tile(mesh, data["tile"], g, floors=())
+        remesh_tile(mesh, data["tile"], deformed, floors=())
+
+
+def test_untangle_terms_match_finite_differences():
+    """The regularised energy's gradient, and its Hessian (projected onto the positive
+    semi-definite cone), against central differences; finite where det J < 0."""
+    from escherkit.tile.quality import _untangle_terms
+    rng = np.random.default_rng(0)
+    j = rng.normal(size=(6, 4))
+    j[0] = [1.0, 0.0, 0.0, -2.0]    # folded
+    eps, h = 0.3, 1e-6
+    e, g, H = _untangle_terms(j, eps, True)
+    assert np.all(np.isfinite(e)) and np.all(e > 0)
+    step = np.eye(4) * h
+    num_g = np.stack([(_untangle_terms(j + step[k], eps, False)[0]
+                       - _untangle_terms(j - step[k], eps, False)[0]) / (2 * h)
+                      for k in range(4)], axis=1)
+    np.testing.assert_allclose(g, num_g, rtol=1e-6, atol=1e-6)
+    num_H = np.stack([(_untangle_terms(j + step[k], eps, False)[1]
+                       - _untangle_terms(j - step[k], eps, False)[1]) / (2 * h)
+                      for k in range(4)], axis=2)
+    w, Q = np.linalg.eigh(0.5 * (num_H + num_H.transpose(0, 2, 1)))
+    projected = (Q * np.maximum(w, 0.0)[:, None, :]) @ Q.transpose(0, 2, 1)
+    np.testing.assert_allclose(H, projected, rtol=1e-5, atol=1e-5 * np.abs(H).max())

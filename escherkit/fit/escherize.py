@@ -32,8 +32,10 @@ For one group the search runs in two stages (issue 8, items 3-6; issue 20, item 
    parameters theta (weights in a wide range) are fitted so that the embedding's
    boundary follows the start (a vertex-wise loss, well conditioned), then theta and the
    lattice parameters minimise the differentiable procrustes distance to the target
-   (:func:`escherkit.fit.outline.procrustes_loss`): every iterate is a valid tile (paper,
-   Theorem 1), and a step costs one sparse factorisation and one adjoint solve.
+   (:func:`escherkit.fit.outline.procrustes_loss`), plus what the outline pays for
+   threads and needle tips (``FitConfig.min_width``, ``min_angle``: no mesh of those is
+   free of slivers): every iterate is a valid tile (paper, Theorem 1), and a step costs
+   one sparse factorisation and one adjoint solve.
 
 Several starts are refined (the better half of them simple boundaries: the closest
 placements often self-intersect) and the best by procrustes distance is kept; every
@@ -148,6 +150,12 @@ class FitConfig:
     ``parallel``: what they are, "auto" (forked processes on Linux, else threads),
     "processes" or "threads" (:mod:`escherkit.fit.workers`).  Any count and either kind
     give the same result.
+    ``min_width``, ``min_angle``: the refinement's loss also pays for an outline that
+    comes nearer to itself than ``min_width`` times the square root of the tile's area
+    (a thread) or has a corner under ``min_angle`` degrees (a needle's tip;
+    :func:`~escherkit.fit.outline.thinness_value_grad`): no mesh of such an outline is
+    free of slivers.  0 turns either off; the distance reported is the procrustes
+    distance alone.
     ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in
     the space of tileable boundaries, kept simple, ``boundary_steps`` L-BFGS steps,
     :mod:`escherkit.fit.boundary`; a start that crosses itself is first followed by a Tutte
@@ -1201,8 +1209,9 @@ def _pool_map(fn, items: list, workers: int) -> list:
 
 
 def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
-    """``steps`` more steps of each run on the procrustes distance to the target
-    (Adam; the rates decay linearly to ``lr_end`` of their start over ``cfg.steps``;
+    """``steps`` more steps of each run on the procrustes distance to the target plus
+    the thinness of its outline (:func:`~escherkit.fit.outline.thinness_value_grad`;
+    Adam; the rates decay linearly to ``lr_end`` of their start over ``cfg.steps``;
     the sub-sample phase of the tile outline found again every 5 steps; every tile kept
     inside the extent bound under its lattice map, :meth:`_Run.solve`)."""
     W = stage.samples

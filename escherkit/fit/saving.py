@@ -8,7 +8,9 @@ its interior is whatever the boundary's weights left (fans of slivers).  Saving 
    inside its fitted outline (constrained Delaunay refinement; boundary edges split only
    in pairs with their twins, so the boundary conditions still hold), at least
    :data:`SAVED_FACES` triangles; the run folder carries the new faces and rest positions
-   (``mesh_faces``, ``mesh_rest`` in params.pt).  Where that fails (never expected) the
+   (``mesh_faces``, ``mesh_rest`` in params.pt); the settings of :data:`REMESH_TRIES`
+   in turn, until one is within :data:`SLIVER_GOAL` (the splits inside thin spikes come
+   second).  Where that fails (never expected) the
    regular mesh with its interior re-placed
    (:func:`escherkit.tile.quality.clean_interior`).  No triangle folds and the outline is
    the fitted one, so the tile is valid for the whole tiling.
@@ -54,6 +56,7 @@ from ..tile.quality import (
     colour_error,
     fit_map,
     mesh_quality,
+    sliver_share,
     texture_stretch,
 )
 from ..tile.remesh import BOUNDARY_FLOORS, remesh_outline, remesh_tile
@@ -320,33 +323,57 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
                      report, quality, seconds, notes)
 
 
+#: The re-triangulations :func:`prepare_tile` tries in turn (:func:`remesh_tile`'s
+#: settings): the first whose weights the inverse finds in the range and whose slivers
+#: are within :data:`SLIVER_GOAL` is kept, else the one of those with the fewest slivers.
+#: The plain refinement first; then with the splits inside thin spikes, at the finest
+#: boundary floor and then the coarser one (a spike's vertex rings, finely split, can
+#: need weights beyond the range).
+REMESH_TRIES = ({"floors": BOUNDARY_FLOORS},
+                {"floors": BOUNDARY_FLOORS, "spike_splits": True},
+                {"floors": BOUNDARY_FLOORS[1:], "spike_splits": True})
+#: The share of slivers a saved tile's re-triangulation should stay within (issue 20).
+SLIVER_GOAL = 0.01
+
+
 def _clean_tile(fit, how: str, tile: np.ndarray, g: GroupSpec, deformed: GroupSpec,
                 seconds: dict):
     """``(mesh, theta, potential, V, report)`` of the fit's ``tile`` made clean: ``how``
     "remesh" (:func:`~escherkit.tile.remesh.remesh_tile`) or "clean" (the regular mesh,
     its interior re-placed), turned back into parameters and checked.  ValueError where
     the inverse finds no parameters in the weight range."""
-    floors = BOUNDARY_FLOORS if how == "remesh" else (None,)
-    for k in range(len(floors)):
+    tries = REMESH_TRIES if how == "remesh" else (None,)
+    best, error = None, None
+    for settings in tries:
         t0 = time.perf_counter()
-        if how == "remesh":   # (a finer floor first; where its tile needs weights beyond
-            # the range - a thin spike's vertices, finely split - the next, coarser one)
-            mesh, W = remesh_tile(fit.mesh, tile, deformed, floors=BOUNDARY_FLOORS[k:],
-                                  faces=max(len(fit.mesh.faces), SAVED_FACES))
-        else:
-            mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
-        seconds[how] = seconds.get(how, 0.0) + time.perf_counter() - t0
+        try:
+            if how == "remesh":
+                mesh, W = remesh_tile(fit.mesh, tile, deformed, **settings,
+                                      faces=max(len(fit.mesh.faces), SAVED_FACES))
+            else:
+                mesh, W = fit.mesh, clean_interior(fit.mesh, tile)
+        except ValueError as err:   # (a later setting may still make one)
+            error = error or err
+            continue
+        finally:
+            seconds[how] = seconds.get(how, 0.0) + time.perf_counter() - t0
         t1 = time.perf_counter()
         tile_map = TutteMap(mesh, g, weight_range=fit.config.weight_range)
         try:
             theta, potential = tile_parameters(tile_map, W @ np.linalg.inv(fit.A).T)
-        except ValueError:
-            if k == len(floors) - 1:
-                raise
+        except ValueError as err:
+            error = error or err
             continue
         finally:
             seconds["inverse"] = seconds.get("inverse", 0.0) + time.perf_counter() - t1
-        break
+        share = sliver_share(W, mesh.faces)
+        if best is None or share < best[0]:
+            best = (share, mesh, tile_map, theta, potential)
+        if share <= SLIVER_GOAL:
+            break
+    if best is None:
+        raise error
+    _, mesh, tile_map, theta, potential = best
     V = tile_map(theta, potential) @ fit.A.T
     return mesh, theta, potential, V, check_tile(mesh, deformed, V)
 

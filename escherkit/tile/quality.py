@@ -178,6 +178,37 @@ _K[0, 3] = _K[3, 0] = 1.0
 _K[1, 2] = _K[2, 1] = -1.0
 
 
+def _untangle_terms(j: np.ndarray, eps: float, hessian: bool):
+    """Per-triangle energy (m,), gradient (m, 4) and PSD-projected Hessian (m, 4, 4) of
+    ``(|J|^2 + det J^2 + 1) / chi(det J)`` with ``chi(D) = (D + sqrt(eps^2 + D^2)) / 2``
+    (finite for a folded triangle; :func:`untangle`)."""
+    a, b, c, d = j.T
+    D = a * d - b * c
+    gd = np.stack([d, -c, -b, a], axis=1)
+    root = np.sqrt(eps * eps + D * D)
+    chi = 0.5 * (D + root)
+    neg = D < 0                        # (chi without the cancellation of D + root)
+    chi[neg] = 0.5 * eps * eps / (root[neg] - D[neg])
+    c1 = 0.5 * (1.0 + D / root)        # chi'
+    N = (j * j).sum(axis=1) + D * D + 1.0
+    gN = 2 * j + 2 * D[:, None] * gd
+    e = N / chi
+    g = gN / chi[:, None] - (N * c1 / chi ** 2)[:, None] * gd
+    if not hessian:
+        return e, g, None
+    c2 = 0.5 * eps * eps / root ** 3   # chi''
+    outer = gd[:, :, None] * gd[:, None, :]
+    cross = gN[:, :, None] * gd[:, None, :]
+    cross = cross + cross.transpose(0, 2, 1)
+    HN = 2 * np.eye(4)[None] + 2 * outer + 2 * D[:, None, None] * _K
+    H = (HN / chi[:, None, None] - (c1 / chi ** 2)[:, None, None] * cross
+         + (N * (2 * c1 * c1 / chi ** 3 - c2 / chi ** 2))[:, None, None] * outer
+         - (N * c1 / chi ** 2)[:, None, None] * _K)
+    w, Q = np.linalg.eigh(H)
+    H = (Q * np.maximum(w, 0.0)[:, None, :]) @ Q.transpose(0, 2, 1)
+    return e, g, H
+
+
 def _energy_terms(j: np.ndarray, kind: str, area_weight: float, hessian: bool,
                   power: float = 1.0):
     """Per-triangle energy (m,), gradient (m, 4) and PSD-projected Hessian (m, 4, 4) in the
@@ -186,6 +217,8 @@ def _energy_terms(j: np.ndarray, kind: str, area_weight: float, hessian: bool,
     ``"conformal"``: |J|^2 / det J (MIPS: 2 for a similarity) plus ``area_weight`` times
     (det J + 1 / det J) (2 where the area is kept).  ``"isometric"``: the symmetric
     Dirichlet energy |J|^2 + |J^-1|^2 (4 for a rotation)."""
+    if kind == "untangle":   # (area_weight: its eps)
+        return _untangle_terms(j, area_weight, hessian)
     a, b, c, d = j.T
     det = a * d - b * c
     Fn = (j * j).sum(axis=1)
@@ -449,8 +482,8 @@ def refine_tile(mesh, V, factor: int):
     return fine, W
 
 
-def untangle(F, reference, start, free, target: float = 1e-7, rounds: int = 40,
-             iterations: int = 300) -> np.ndarray:
+def untangle(F, reference, start, free, target: float = 1e-12, rounds: int = 60,
+             iterations: int = 20, stall: int = 5, budget: int = 150) -> np.ndarray:
     """A map of the mesh ``F`` with no folded triangle, from a ``start`` (n, 2) that may
     have some: the vertices not ``free`` (n,) bool held, the others moved.
 
@@ -459,71 +492,73 @@ def untangle(F, reference, start, free, target: float = 1e-7, rounds: int = 40,
     triangle ``(|J|^2 + det J^2 + 1) / chi(det J, eps)`` weighted by its reference area,
     with ``chi(D, eps) = (D + sqrt(eps^2 + D^2)) / 2``: finite and smooth for a folded
     triangle, the barrier ``1 / det J`` as ``eps`` goes to 0 (the foldover-free maps of
-    Garanzha, Kaporin, Kudryavtseva, Protais, Ray and Sokolov, 2021).  Each round is an
-    L-BFGS minimisation at a fixed ``eps``; ``eps`` then shrinks with the progress made,
-    as in that paper, until every triangle's ``det J`` exceeds ``target`` times their mean
-    (or ``rounds`` run out).  Returns (n, 2) float64; where a triangle still folds, the
-    caller decides.
+    Garanzha, Kaporin, Kudryavtseva, Protais, Ray and Sokolov, 2021).  Each round makes
+    up to ``iterations`` Newton steps at a fixed ``eps`` (each triangle's Hessian projected
+    onto the positive semi-definite cone, Armijo back-tracking); ``eps`` then shrinks
+    with the progress made, as in that paper, until every triangle's ``det J`` exceeds
+    ``target`` times their mean, or ``rounds`` run out, or ``stall`` rounds in a row leave
+    no fewer folded triangles than before, or ``budget`` Newton steps have been made in
+    all (a bound on the time: about 0.1 s a step at 2,500 triangles).  Returns (n, 2)
+    float64; where a triangle still folds, the caller decides.
     """
-    import scipy.optimize as so  # (0.3 s to import: only here)
-
     F = np.asarray(F)
     X = as_numpy(start).copy()
     reference = as_numpy(reference)
     reference = reference * math.sqrt(abs(signed_areas(X, F).sum())
                                       / abs(signed_areas(reference, F).sum()))
-    Rm = np.stack([reference[F[:, 1]] - reference[F[:, 0]],
-                   reference[F[:, 2]] - reference[F[:, 0]]], axis=2)
-    A = 0.5 * np.abs(np.linalg.det(Rm))
-    M = np.linalg.inv(Rm)                           # J = D M, D the image's edge vectors
-    var = np.nonzero(np.repeat(np.asarray(free, dtype=bool), 2))[0]
-    if not len(var):
+    free = np.asarray(free, dtype=bool)
+    if not free.any():
         return X
-
-    def at(z):
-        Y = X.copy()
-        Y.ravel()[var] = z
-        return Y
-
-    def value_grad(z, eps):
-        Y = at(z)
-        J = np.stack([Y[F[:, 1]] - Y[F[:, 0]], Y[F[:, 2]] - Y[F[:, 0]]], axis=2) @ M
-        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-        root = np.sqrt(eps * eps + det * det)
-        chi = 0.5 * (det + root)
-        neg = det < 0                  # (chi without the cancellation of det + root)
-        chi[neg] = 0.5 * eps * eps / (root[neg] - det[neg])
-        dchi = 0.5 * (1.0 + det / root)
-        N = (J * J).sum(axis=(1, 2)) + det * det + 1.0
-        cof = np.stack([np.stack([J[:, 1, 1], -J[:, 1, 0]], axis=1),
-                        np.stack([-J[:, 0, 1], J[:, 0, 0]], axis=1)], axis=1)
-        G = (2 * J + 2 * det[:, None, None] * cof) / chi[:, None, None] \
-            - (N * dchi / chi ** 2)[:, None, None] * cof
-        GD = (A[:, None, None] * G) @ M.transpose(0, 2, 1)   # d energy / d D
-        g = np.zeros_like(Y)
-        np.add.at(g, F[:, 1], GD[:, :, 0])
-        np.add.at(g, F[:, 2], GD[:, :, 1])
-        np.add.at(g, F[:, 0], -GD[:, :, 0] - GD[:, :, 1])
-        return float((A * N / chi).sum()), g.ravel()[var]
+    problem = _Distortion(F, reference, "untangle", free=free)
 
     def chi(D, eps):
         root = math.sqrt(eps * eps + D * D)
         return 0.5 * (D + root) if D >= 0 else 0.5 * eps * eps / (root - D)
 
-    z = X.ravel()[var].copy()
-    det = signed_areas(X, F) / A
-    eps = max(1e-6, 2.0 * abs(min(float(det.min()), 0.0)))
+    det = signed_areas(X, F) / problem.A
+    eps = max(1e-6, 0.1 * float(np.abs(det).mean()), 2.0 * abs(min(float(det.min()), 0.0)))
     previous = None
+    best = (len(F) + 1, 0)   # (fewest folds so far, rounds since)
     for _ in range(rounds):
-        res = so.minimize(value_grad, z, args=(eps,), jac=True, method="L-BFGS-B",
-                          options={"maxiter": iterations, "maxcor": 20})
-        z = res.x
-        det = signed_areas(at(z), F) / A
+        problem.area_weight = eps
+        E = problem.energy(X)
+        for _ in range(min(iterations, budget)):
+            budget -= 1
+            E0, g, H = problem.derivatives(X)
+            H.data[problem._diag] += 1e-12 * max(float(H.diagonal().mean()), 1e-300)
+            try:
+                step = -spla.spsolve(H.tocsc(), g)
+            except RuntimeError:
+                step = -g
+            if not np.all(np.isfinite(step)) or step @ g >= 0:
+                step = -g
+            D = np.zeros(2 * problem.n)
+            D[problem.var] = step
+            D = D.reshape(-1, 2)
+            t, slope = 1.0, float(g @ step)
+            while t > 1e-12:
+                En = problem.energy(X + t * D)
+                if En <= E + 1e-4 * t * slope:
+                    break
+                t *= 0.5
+            else:
+                break
+            X, E = X + t * D, En
+            if E0 - E <= 1e-9 * abs(E0):
+                break
+        det = signed_areas(X, F) / problem.A
         dmin = float(det.min())
-        if dmin > target * float(np.abs(det).mean()):
+        if dmin > target * float(np.abs(det).mean()) or budget <= 0:
             break
-        sigma = 0.1 if previous is None else max(1.0 - res.fun / previous, 0.1)
+        folds = int(np.sum(det <= 0))
+        if folds < best[0]:
+            best = (folds, 0)
+        elif best[1] + 1 >= stall:   # no fewer folds for ``stall`` rounds: give up
+            break
+        else:
+            best = (best[0], best[1] + 1)
+        sigma = 0.1 if previous is None else max(1.0 - E / previous, 0.1)
         mu = (1.0 - sigma) * chi(dmin, eps)
         eps = 2.0 * math.sqrt(mu * (mu - dmin)) if dmin < mu else 1e-10
-        previous = res.fun
-    return at(z)
+        previous = E
+    return X

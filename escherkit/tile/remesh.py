@@ -320,9 +320,11 @@ class _Refinement:
     (None for interior vertices, placed at the end)."""
 
     def __init__(self, mesh: TileMesh, P: np.ndarray, group: GroupSpec, min_angle: float,
-                 faces: int, floor: float):
-        """``P`` (b, 2): the outline, the positions of ``mesh.boundary_loop``."""
+                 faces: int, floor: float, spike_splits: bool = False):
+        """``P`` (b, 2): the outline, the positions of ``mesh.boundary_loop``;
+        ``spike_splits``: :meth:`split_longest` where a boundary split is refused."""
         self.floor = floor
+        self.spike_splits = spike_splits
         loop = [int(v) for v in mesh.boundary_loop]
         lines = shape_lines(mesh, get_group(mesh.group))
         self.T = T = _Triangulation(P, [lines[v] for v in loop], float(np.ptp(P, axis=0).max()))
@@ -368,6 +370,25 @@ class _Refinement:
         self._edges = None
         return True
 
+    def split_longest(self, tri) -> bool:
+        """Split a bad triangle's longest edge at its midpoint, where two or three of
+        its vertices lie on the outline and that edge is an interior one no shorter than
+        twice the boundary floor; whether it was.  The fallback where the
+        circumcentre lies beyond a boundary that is already split as finely as it helps:
+        inside a spike whose two sides lie on one straight side at rest, no edge may join
+        them (:meth:`_Triangulation.chord`), and only interior vertices shape its
+        triangles."""
+        T = self.T
+        if not self.spike_splits or sum(bool(T.lines[v]) for v in tri) < 2:
+            return False   # (a triangle with two outline vertices or three: a spike's)
+        a, b = max(((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])),
+                   key=lambda e: math.dist(T.P[e[0]], T.P[e[1]]))
+        if (b, a) not in T.emap or math.dist(T.P[a], T.P[b]) < 2 * self.floor * self.h:
+            return False
+        T.split_edge(a, b, 0.5 * (np.asarray(T.P[a]) + np.asarray(T.P[b])))
+        self.rest.append(None)
+        return True
+
     def across(self, tri) -> bool:
         """The shortest edge joins two outline vertices that are not neighbours on it."""
         T, side_of = self.T, self.sides.side_of
@@ -400,12 +421,12 @@ class _Refinement:
         c = _circumcentre(T.P, tri)
         edge = self.encroached(c)
         if edge is not None:
-            return self.split_boundary(*edge, lmin)
+            return self.split_boundary(*edge, lmin) or self.split_longest(tri)
         where = T.locate(t, c)
         if where is None:
             return False
         if where[0] == "out":
-            return self.split_boundary(*where[1], lmin)
+            return self.split_boundary(*where[1], lmin) or self.split_longest(tri)
         if where[0] == "in":
             T.split_triangle(where[1], c)
         else:
@@ -452,7 +473,8 @@ class _Refinement:
 
 def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
                 min_angle: float = 28.0, faces: int | None = None,
-                max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS):
+                max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS,
+                spike_splits: bool = False):
     """A well-shaped triangulation of the valid tile ``V`` (n, 2) of ``mesh``: returns
     ``(new mesh, W)``, W (n', 2) its tile.
 
@@ -465,8 +487,12 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
     about how many triangles (default that of ``mesh``); at most ``max_vertices``
     vertices.  ``floors``: the boundary floors tried in turn (:data:`BOUNDARY_FLOORS`):
     a boundary edge shorter than that share of the target edge length is never split.
-    ``group``: the (deformed) group of the tile, by default ``mesh.group``.  ValueError for
-    a tile that is not valid, or (float64 round-off) a new mesh that folds at rest.
+    ``spike_splits``: where a bad triangle's circumcentre lies beyond a boundary split
+    as finely as it helps (inside a spike), its longest interior edge is split instead
+    (default False: the triangle is left as it is; True finds well-shaped triangles in
+    thin spikes, with more vertices, which a Tutte embedding at rest crowds).
+    ``group``: the (deformed) group of the tile, by default ``mesh.group``.  ValueError
+    for a tile that is not valid, or (float64 round-off) a new mesh that folds at rest.
     """
     group = get_group(mesh.group if group is None else group)
     V = as_numpy(V)
@@ -477,12 +503,13 @@ def remesh_tile(mesh: TileMesh, V, group: GroupSpec | str | None = None,
         raise ValueError("V: expected a valid tile (every triangle counter-clockwise), got "
                          f"{int(np.sum(signed_areas(V, mesh.faces) <= 0))} folded")
     return _remesh(mesh, V[mesh.boundary_loop], group, min_angle, faces, max_vertices,
-                   floors)
+                   floors, spike_splits)
 
 
 def remesh_outline(mesh: TileMesh, P, group: GroupSpec | str | None = None,
                    min_angle: float = 28.0, faces: int | None = None,
-                   max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS):
+                   max_vertices: int = 20000, floors: tuple = BOUNDARY_FLOORS,
+                   spike_splits: bool = False):
     """:func:`remesh_tile` from the outline alone: ``P`` (b, 2) the positions of
     ``mesh.boundary_loop``, a simple counter-clockwise polygon that meets the group's
     boundary conditions (a fitted boundary, :mod:`escherkit.fit.boundary`).  Returns
@@ -498,7 +525,7 @@ def remesh_outline(mesh: TileMesh, P, group: GroupSpec | str | None = None,
             shapely.linearrings(P)):
         raise ValueError("P: expected a simple counter-clockwise outline, got one that "
                          "crosses itself, runs clockwise or is not finite")
-    return _remesh(mesh, P, group, min_angle, faces, max_vertices, floors)
+    return _remesh(mesh, P, group, min_angle, faces, max_vertices, floors, spike_splits)
 
 
 def _polygon_area(P: np.ndarray) -> float:
@@ -507,7 +534,8 @@ def _polygon_area(P: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _remesh(mesh, P, group, min_angle, faces, max_vertices, floors=BOUNDARY_FLOORS):
+def _remesh(mesh, P, group, min_angle, faces, max_vertices, floors=BOUNDARY_FLOORS,
+            spike_splits=False):
     if not 0 < min_angle <= 30:
         raise ValueError(f"min_angle: expected degrees in (0, 30], got {min_angle!r}")
     floors = tuple(floors)
@@ -516,7 +544,8 @@ def _remesh(mesh, P, group, min_angle, faces, max_vertices, floors=BOUNDARY_FLOO
                          f"{floors!r}")
     for k, floor in enumerate(floors):
         work = _Refinement(mesh, P, group, min_angle,
-                           len(mesh.faces) if faces is None else int(faces), floor)
+                           len(mesh.faces) if faces is None else int(faces), floor,
+                           spike_splits)
         work.run(max_vertices)
         try:
             return work.result(mesh, rescue=k == len(floors) - 1)
@@ -536,7 +565,7 @@ def _rest_positions(W: np.ndarray, F: np.ndarray, rest: list, rescue: bool = Tru
         uniform = _tutte(W, F, rest, mean_value=False)
         if signed_areas(uniform, F).min() > area.min():
             R, area = uniform, signed_areas(uniform, F)
-    if area.min() <= 0 and rescue:  # crowded until it folds: a fold-free map from it
+    if rescue and area.min() <= 1e-9 * area.mean():   # crowded (or folded): untangled
         other = untangle(F, W, R, np.array([r is None for r in rest]))
         if signed_areas(other, F).min() > 0:
             R, area = other, signed_areas(other, F)
