@@ -370,6 +370,22 @@ class _Distortion:
         return float(min(1.0, 0.9 * t.min())) if len(t) else 1.0
 
 
+def _newton_direction(problem: _Distortion, g: np.ndarray, H, damping: float):
+    """``(D (n, 2), slope)``: the Newton step of the free coordinates' gradient ``g`` and
+    Hessian ``H`` (damped by ``damping`` times its mean diagonal; the gradient's descent
+    where the solve fails or does not descend), laid out per vertex, and ``g . step``."""
+    H.data[problem._diag] += damping * max(float(H.diagonal().mean()), 1e-300)
+    try:
+        step = -spla.spsolve(H.tocsc(), g)
+    except RuntimeError:
+        step = -g
+    if not np.all(np.isfinite(step)) or step @ g >= 0:
+        step = -g
+    D = np.zeros(2 * problem.n)
+    D[problem.var] = step
+    return D.reshape(-1, 2), float(g @ step)
+
+
 def _minimise(problem: _Distortion, X: np.ndarray, iterations: int, tol: float) -> np.ndarray:
     """Projected Newton with a step that keeps every triangle's area positive and an
     Armijo back-tracking; ``X`` (n, 2) must have every triangle counter-clockwise."""
@@ -379,18 +395,8 @@ def _minimise(problem: _Distortion, X: np.ndarray, iterations: int, tol: float) 
         _, g, H = problem.derivatives(X)
         if not len(g):
             break
-        H.data[problem._diag] += 1e-8 * max(float(H.diagonal().mean()), 1e-300)
-        try:
-            step = -spla.spsolve(H.tocsc(), g)
-        except RuntimeError:
-            step = -g
-        if not np.all(np.isfinite(step)) or step @ g >= 0:
-            step = -g
-        D = np.zeros(2 * problem.n)
-        D[problem.var] = step
-        D = D.reshape(-1, 2)
+        D, slope = _newton_direction(problem, g, H, 1e-8)
         t = problem.max_step(X, D)
-        slope = float(g @ step)
         while t > 1e-12:
             Xn = X + t * D
             En = problem.energy(Xn)
@@ -525,17 +531,8 @@ def untangle(F, reference, start, free, target: float = 1e-12, rounds: int = 60,
         for _ in range(min(iterations, budget)):
             budget -= 1
             E0, g, H = problem.derivatives(X)
-            H.data[problem._diag] += 1e-12 * max(float(H.diagonal().mean()), 1e-300)
-            try:
-                step = -spla.spsolve(H.tocsc(), g)
-            except RuntimeError:
-                step = -g
-            if not np.all(np.isfinite(step)) or step @ g >= 0:
-                step = -g
-            D = np.zeros(2 * problem.n)
-            D[problem.var] = step
-            D = D.reshape(-1, 2)
-            t, slope = 1.0, float(g @ step)
+            D, slope = _newton_direction(problem, g, H, 1e-12)
+            t = 1.0
             while t > 1e-12:
                 En = problem.energy(X + t * D)
                 if En <= E + 1e-4 * t * slope:
