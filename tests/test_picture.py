@@ -421,3 +421,32 @@ def test_bad_pictures_are_refused_before_any_work(tmp_path, capsys, make, messag
     cli = capsys.readouterr().err
     assert "Traceback" not in cli and cli.count("expected") == 1 and "bad.png" in cli
     assert not out.exists()  # refused before any work: nothing written
+
+
+def test_the_save_splits_inside_spikes_when_the_plain_mesh_has_slivers(monkeypatch):
+    """The fitted skimage horse (tests/data): the plain re-triangulation keeps fans of
+    slivers in its spikes (above the 1% bar); the save goes on to the split one, which
+    the inverse takes and check_tile passes, within the bar."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from escherkit.fit import saving
+    from escherkit.tile.quality import sliver_share
+    data = np.load(Path(__file__).parent / "data" / "fitted_tile_with_spikes.npz")
+    g = ek.get_group(str(data["group"]))
+    fit = SimpleNamespace(mesh=ek.make_mesh(g, int(data["res"])), A=data["A"],
+                          config=FitConfig())
+    deformed = g.deformed(data["A"])
+
+    def clean(tries):
+        monkeypatch.setattr(saving, "REMESH_TRIES", tries)
+        seconds = {}
+        mesh, theta, potential, V, report = saving._clean_tile(
+            fit, "remesh", data["tile"], g, deformed, seconds)
+        assert report.ok and seconds["remesh"] > 0 and seconds["inverse"] > 0
+        return sliver_share(V, mesh.faces)
+
+    tries = saving.REMESH_TRIES
+    plain = clean(tries[:1])
+    assert plain > saving.SLIVER_GOAL
+    assert clean(tries) <= saving.SLIVER_GOAL < plain

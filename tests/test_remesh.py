@@ -190,6 +190,11 @@ def test_untangle_unfolds_a_folded_interior_and_holds_the_rest():
     out = untangle(mesh.faces, V, start, free)
     assert np.all(signed_areas(out, mesh.faces) > 0)
     np.testing.assert_array_equal(out[~free], start[~free])
+    # bad input: a folded reference, mismatched shapes
+    with pytest.raises(ValueError, match="reference triangle counter-clockwise"):
+        untangle(mesh.faces, start, V, free)
+    with pytest.raises(ValueError, match="expected start and reference"):
+        untangle(mesh.faces, V[:-1], start, free)
 
 
 def test_spikes_split_inside_get_well_shaped_and_fold_free_at_rest():

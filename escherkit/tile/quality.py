@@ -510,9 +510,16 @@ def untangle(F, reference, start, free, target: float = 1e-12, rounds: int = 60,
     F = np.asarray(F)
     X = as_numpy(start).copy()
     reference = as_numpy(reference)
-    reference = reference * math.sqrt(abs(signed_areas(X, F).sum())
-                                      / abs(signed_areas(reference, F).sum()))
     free = np.asarray(free, dtype=bool)
+    if X.shape != reference.shape or X.ndim != 2 or X.shape[1:] != (2,) or \
+            free.shape != (len(X),):
+        raise ValueError(f"untangle: expected start and reference (n, 2) and free (n,), got "
+                         f"{X.shape}, {reference.shape} and {free.shape}")
+    ref_area = signed_areas(reference, F)
+    if not np.all(np.isfinite(X)) or np.any(ref_area <= 0):
+        raise ValueError("untangle: expected a finite start and every reference triangle "
+                         f"counter-clockwise, got {int(np.sum(ref_area <= 0))} that are not")
+    reference = reference * math.sqrt(abs(signed_areas(X, F).sum()) / ref_area.sum())
     if not free.any():
         return X
     problem = _Distortion(F, reference, "untangle", free=free)
