@@ -327,11 +327,10 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
 #: settings): the first whose weights the inverse finds in the range and whose slivers
 #: are within :data:`SLIVER_GOAL` is kept, else the one of those with the fewest slivers.
 #: The plain refinement first; then with the splits inside thin spikes, at the coarser
-#: boundary floor (the finer one, tried last, mostly crowds the rest positions of a
-#: spike until they fold, and costs a second or more to find it out).
+#: boundary floor (at the finer one a spike's rest positions crowd until they fold, and
+#: it costs seconds to find that out).
 REMESH_TRIES = ({"floors": BOUNDARY_FLOORS},
-                {"floors": BOUNDARY_FLOORS[1:], "spike_splits": True},
-                {"floors": BOUNDARY_FLOORS, "spike_splits": True})
+                {"floors": BOUNDARY_FLOORS[1:], "spike_splits": True})
 #: The share of slivers a saved tile's re-triangulation should stay within (issue 20).
 SLIVER_GOAL = 0.01
 

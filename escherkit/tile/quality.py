@@ -489,7 +489,7 @@ def refine_tile(mesh, V, factor: int):
 
 
 def untangle(F, reference, start, free, target: float = 1e-12, rounds: int = 60,
-             iterations: int = 20, stall: int = 5, budget: int = 150) -> np.ndarray:
+             iterations: int = 5, stall: int = 5, budget: int = 150) -> np.ndarray:
     """A map of the mesh ``F`` with no folded triangle, from a ``start`` (n, 2) that may
     have some: the vertices not ``free`` (n,) bool held, the others moved.
 
