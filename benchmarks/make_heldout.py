@@ -25,7 +25,11 @@ ICONS = ("crow", "cow", "fish", "frog", "hippo", "horse", "kiwi-bird", "locust",
          "spider", "worm")
 #: Icons of the same set for choosing settings (never in ICONS).
 TUNING_ICONS = ("cat", "dog", "dragon", "shrimp", "chess-knight", "person-running", "hand-lizard",
-                "jet-fighter")
+                "jet-fighter",
+                # 17 more (issue 20): figures of other kinds, whose first path is simple
+                "feather", "fish-fins", "paw", "bug", "mosquito", "hand", "person-swimming",
+                "ghost", "chess-rook", "chess-queen", "chess-bishop", "plane", "key",
+                "umbrella", "bell", "user-astronaut", "mitten")
 POINTS = 60
 
 

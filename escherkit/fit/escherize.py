@@ -141,7 +141,9 @@ class FitConfig:
     ``refine_groups``: :func:`escherize_groups` explores only this many groups, those whose
     global starts are closest to the target (0: every group); ``finish``: of their runs
     only this many, the closest after the exploration, are refined to the end (0: the
-    best of each group).
+    best of each group).  5 groups, not 6 (issue 20, item 3): on the 25 tuning outlines
+    every distance stayed the same to 4 digits (4 groups did too, but on the held-out set
+    they lost otter and worm), a sixth of the exploration saved.
     ``rotations``: angles of the stretch axes tried, over [0, pi).  ``start_phases``:
     sub-sample phases of the start scores (1: whole-sample shifts).
     ``potential``: for the translation groups (balanced Laplacian) the face potential is
@@ -177,7 +179,7 @@ class FitConfig:
     refine_corners: int = 6
     match_vertices: int = 0
     simple_starts: bool = True
-    refine_groups: int = 6
+    refine_groups: int = 5
     finish: int = 4
     starts: int = 4
     fit_steps: int = 40
