@@ -254,6 +254,24 @@ def test_a_save_that_fails_half_way_leaves_nothing_behind(tmp_path, monkeypatch,
     capsys.readouterr()
 
 
+def test_the_tiling_picture_drawn_beside_the_save_is_the_one_drawn_here(tmp_path):
+    # save_fit draws tiling.png in a forked process while it writes the rest ("auto") or
+    # on a thread: the same bytes either way, and a mode it does not know is refused
+    # before anything is written
+    from escherkit.fit.saving import save_fit
+
+    r = fit_group(simplify_outline(load_outline("fish"), 60), "442", FitConfig(**TINY))
+    made = {}
+    for mode in ("auto", "threads"):
+        save_fit(r, tmp_path / mode, tiling_size=256, parallel=mode)
+        made[mode] = {p.name: p.read_bytes() for p in (tmp_path / mode).iterdir()
+                      if p.suffix in (".png", ".svg", ".obj")}
+    assert made["auto"] == made["threads"] and "tiling.png" in made["auto"]
+    with pytest.raises(ValueError, match="parallel: expected one of 'auto'"):
+        save_fit(r, tmp_path / "bad", parallel="fork")
+    assert not (tmp_path / "bad").exists()
+
+
 def test_group_search_refines_only_the_groups_with_the_closest_starts():
     target = simplify_outline(load_outline("bird"), 60)
     groups = ["632", "2222", "xx"]

@@ -110,3 +110,50 @@ def test_no_process_pool_here_means_threads(monkeypatch):
     with pytest.raises(OSError, match="not implemented"):
         with worker_pool(2, "processes"):
             pass
+
+
+def _dies(_):
+    os._exit(3)
+
+
+def _sleeps(seconds):
+    time.sleep(seconds)
+    return seconds
+
+
+def _raises(fault):
+    raise fault
+
+
+@pytest.mark.parametrize("mode", ["threads", pytest.param("auto", marks=linux_only)])
+def test_a_job_beside_this_process_gives_its_result_or_its_error(mode):
+    with W.beside(_square_and_pid, 7, mode) as wait:
+        value, pid = wait()
+    assert value == 49 and (pid != os.getpid()) == (mode == "auto")
+    for fault in (ValueError("drawing failed"), KeyboardInterrupt()):
+        with pytest.raises(type(fault)):
+            with W.beside(_raises, fault, mode) as wait:
+                wait()
+    assert multiprocessing.active_children() == []
+    with pytest.raises(ValueError, match="parallel: expected one of 'auto'"):
+        with W.beside(_square_and_pid, 1, "fork"):
+            pass
+
+
+@linux_only
+def test_a_job_beside_whose_process_dies_or_is_left_is_an_error_or_stopped():
+    with pytest.raises(RuntimeError, match=r"_dies: its worker process stopped \(exit code 3\)"):
+        with W.beside(_dies, None) as wait:
+            wait()
+    # the block left before the job is waited for: its process is stopped, not waited on
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="the caller's own error"):
+        with W.beside(_sleeps, 30.0):
+            raise ValueError("the caller's own error")
+    assert time.perf_counter() - t0 < 10 and multiprocessing.active_children() == []
+
+
+def test_one_core_runs_the_job_beside_first_and_here(monkeypatch):
+    monkeypatch.setattr(W.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    with W.beside(_square_and_pid, 3) as wait:
+        assert wait() == (9, os.getpid())

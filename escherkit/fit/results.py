@@ -19,14 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from ..groups import GroupSpec
-from ..io.atomic import atomic_write_text
+from ..io.atomic import atomic_open, atomic_write_text
 from ..io.ptfile import save_pt
 from ..io.runfolder import config_json, mark_complete, mark_incomplete
-from ..pictures.export import save_obj, save_png, save_tiling_svg
+from ..pictures.export import png_bytes, save_obj, save_png, save_tiling_svg
 from ..pictures.tiling import render_tile_image, tiling_image
 from ..tile.checks import TileReport, check_tile
 from ..tile.mesh import TileMesh
 from .configs import OptimizeConfig
+from .workers import beside
 
 __all__ = ["OptimizeResult", "tile_picture", "write_run"]
 
@@ -76,7 +77,8 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
               group: GroupSpec, phi: float, texture: np.ndarray, params: dict,
               history: list, summary: dict, tiling_size: int = 1024,
               report: TileReport | None = None,
-              note: str = "saving the results", colouring: str = "proper") -> TileReport:
+              note: str = "saving the results", colouring: str = "proper",
+              parallel: str = "threads") -> TileReport:
     """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
     mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
     the validity numbers), the folder marked INCOMPLETE until the last is written.
@@ -85,7 +87,11 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
     into ``texture`` (C, H, W) in [0, 1]; ``params`` the tensors of params.pt.  The tile
     is checked (:func:`escherkit.check_tile`) unless its ``report`` is given; an invalid
     one is refused before anything is written.  ``colouring``: of the tiling pictures
-    (``"none"`` shows a picture texture untinted).  The caller holds the folder's lock.
+    (``"none"`` shows a picture texture untinted).  ``parallel``: where the tiling
+    picture is drawn while the rest is written (:func:`~escherkit.fit.workers.beside`):
+    "threads" (the default: a process that holds a model or a GPU context is not forked)
+    or "auto" (a forked process on Linux, as the escherize command's save does).  The
+    caller holds the folder's lock.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -100,20 +106,32 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
     _write_history(run_dir / "history.csv", history)
     save_png(run_dir / "texture.png", np.moveaxis(texture, 0, -1))
     save_png(run_dir / "tile.png", tile_picture(mesh, V, texture, phi, size=512))
-    save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
     tex = np.ascontiguousarray(texture, dtype=np.float32)
-    save_png(run_dir / "tiling.png", tiling_image(mesh, V, tex, group, phi=phi,
-                                                  size=tiling_size, colouring=colouring))
-    ppu = 512 / float(np.max(np.ptp(V, axis=0)))
-    picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu, band=None)
-    save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi,
-                    colouring=colouring)
+    # the tiling picture (the longest part of saving: 0.3 s at 1024 px) is drawn beside
+    # this process while it writes the rest; the same bytes as drawn here
+    with beside(_tiling_png, (mesh, V, tex, group, phi, tiling_size, colouring),
+                parallel) as tiling:
+        save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
+        ppu = 512 / float(np.max(np.ptp(V, axis=0)))
+        picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu, band=None)
+        save_tiling_svg(run_dir / "tiling.svg", mesh, V, group, tile_png=picture, phi=phi,
+                        colouring=colouring)
+        data = tiling()
+    with atomic_open(run_dir / "tiling.png", "wb") as f:
+        f.write(data)
     out = {"steps": 0, "phi": phi, "lattice": group.linear.tolist(), "valid": report.ok,
            "flipped": report.flipped, "boundary_residual": report.boundary_residual,
            "overlap": report.overlap, "gap": report.gap, **summary}
     atomic_write_text(run_dir / "result.json", json.dumps(out, indent=2))
     mark_complete(run_dir)
     return report
+
+
+def _tiling_png(job) -> bytes:
+    """The PNG bytes of a run's tiling picture (a job of :func:`write_run`)."""
+    mesh, V, tex, group, phi, size, colouring = job
+    return png_bytes(tiling_image(mesh, V, tex, group, phi=phi, size=size,
+                                  colouring=colouring))
 
 
 def tile_picture(mesh: TileMesh, V, texture, phi: float = 0.0, size: int = 512) -> np.ndarray:

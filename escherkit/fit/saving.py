@@ -70,6 +70,7 @@ from .outline import (
     resample_closed,
 )
 from .results import OptimizeResult, write_run
+from .workers import check_mode
 
 __all__ = ["SavedTile", "carry_outline", "carry_picture", "is_picture", "prepare_tile", "save_fit"]
 
@@ -413,7 +414,8 @@ def _remove_new(folder: Path, before: set) -> None:
 def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = None,
              outline: np.ndarray | None = None, tiling_size: int = 1024,
              render_size: int = 128, texture_size: int = 128, extra: dict | None = None,
-             overwrite: bool = False, clean: bool = True) -> OptimizeResult:
+             overwrite: bool = False, clean: bool = True, parallel: str = "auto"
+             ) -> OptimizeResult:
     """Write ``fit`` (a :class:`~escherkit.fit.escherize.FitResult`) as a run folder that
     :func:`escherkit.load_run` reads: the clean tile, its parameters, the target picture
     as its texture (see the module docs), the fit's numbers, the quality numbers
@@ -424,9 +426,12 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
     default read from ``target`` when that names a picture (a shipped name, PNG, JPEG,
     WebP).  Like :func:`escherkit.fit.optimize` it holds the folder's lock, refuses a
     folder that holds a run unless ``overwrite``, and never overwrites a ``config.json``
-    that escherkit did not write.
+    that escherkit did not write.  ``parallel``: where the tiling picture is drawn while
+    the rest is written (``write_run``'s; "auto": a forked process on Linux, as the fit's
+    workers are; "threads" in a process that must not fork).
     """
     t0 = time.perf_counter()
+    check_mode(parallel)
     out_dir = Path(out_dir)
     refuse_existing_run(out_dir, overwrite, legacy_config)
     if picture is None and is_picture(target):
@@ -472,7 +477,8 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
             report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
                                saved.texture, params, [], fields, tiling_size=tiling_size,
                                report=saved.report, note="saving the fitted tile",
-                               colouring="none" if saved.texture.shape[0] == 3 else "proper")
+                               colouring="none" if saved.texture.shape[0] == 3 else "proper",
+                               parallel=parallel)
         except BaseException:
             # nothing to resume from (the fit is in memory): what this save began goes,
             # a folder it found empty is left empty (a run it overwrote stays marked)

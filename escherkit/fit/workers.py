@@ -19,6 +19,10 @@ the number of workers.
 - ``"threads"``: threads. Their GIL switch interval is shortened while they run
   (0.2 ms): a thread back from a factorisation then waits less for the GIL.
 
+:func:`beside` runs one job beside the caller while it goes on (the save draws the tiling
+picture so, while it writes the rest): a forked process that needs nothing pickled on the
+way there, or a thread.
+
 Jobs given to a process pool must be module-level functions of picklable arguments.
 The workers ignore SIGINT: Ctrl-C reaches the parent, which stops them when it leaves
 the pool.
@@ -28,12 +32,13 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 import signal
 import sys
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["MODES", "Workers", "check_mode", "parallel_mode", "worker_pool"]
+__all__ = ["MODES", "Workers", "beside", "check_mode", "parallel_mode", "worker_pool"]
 
 MODES = ("auto", "processes", "threads")
 """The values of ``mode`` (:func:`worker_pool`) and of ``FitConfig.parallel``."""
@@ -103,6 +108,22 @@ class Workers:
         return self.start(fn, items)()
 
 
+def _process_pool(workers: int, mode: str):
+    """A forked pool of ``workers`` processes, or None where none can be made (no
+    semaphores: a container without /dev/shm) and ``mode`` allows threads instead."""
+    try:
+        with warnings.catch_warnings():
+            # (Python 3.12+ warns of fork in a process with threads: the workers run only
+            # numpy and SciPy on their own arrays and take no lock another thread may hold)
+            warnings.filterwarnings("ignore", category=DeprecationWarning,
+                                    message=".*fork.*")
+            return multiprocessing.get_context("fork").Pool(workers, initializer=_in_worker)
+    except OSError:
+        if mode == "processes":
+            raise
+        return None
+
+
 @contextlib.contextmanager
 def worker_pool(workers: int, mode: str = "auto"):
     """:class:`Workers` that run jobs on up to ``workers`` workers (see the module docs).
@@ -112,18 +133,8 @@ def worker_pool(workers: int, mode: str = "auto"):
     kind = parallel_mode(mode, workers)
     pool = None
     if kind == "processes":
-        try:
-            with warnings.catch_warnings():
-                # (Python 3.12+ warns of fork in a process with threads: the workers run
-                # only numpy and SciPy on their own arrays and take no lock another thread
-                # may hold)
-                warnings.filterwarnings("ignore", category=DeprecationWarning,
-                                        message=".*fork.*")
-                pool = multiprocessing.get_context("fork").Pool(workers,
-                                                                initializer=_in_worker)
-        except OSError:   # no semaphores here (a container without /dev/shm): threads
-            if mode == "processes":
-                raise
+        pool = _process_pool(workers, mode)
+        if pool is None:
             kind = "threads"
     if kind == "serial":
         yield Workers(kind)
@@ -142,3 +153,69 @@ def worker_pool(workers: int, mode: str = "auto"):
     finally:
         pool.terminate()
         pool.join()
+
+
+def _run_beside(fn, item, conn):
+    """In the forked process of :func:`beside`: ``fn(item)`` (or what it raised, Ctrl-C
+    included) sent back on ``conn``."""
+    _in_worker()
+    try:
+        out = ("done", fn(item))
+    except BaseException as e:   # (to the parent, which raises it)
+        out = ("raised", e)
+    try:
+        conn.send(out)
+    except Exception as e:       # (a result or an error that does not pickle)
+        conn.send(("raised", RuntimeError(f"{fn.__name__}: its result could not be sent "
+                                          f"back ({type(e).__name__}: {e})")))
+    finally:
+        conn.close()
+
+
+@contextlib.contextmanager
+def beside(fn, item, mode: str = "auto"):
+    """``fn(item)`` run beside this process while the block runs: yields a function that
+    waits for its result (and raises what ``fn`` raised, or a RuntimeError naming ``fn``
+    where its process died).  On a forked process where ``mode`` allows one (``fn``'s
+    result picklable; nothing is pickled on the way there), else on a thread; a process
+    not waited for is stopped when the block ends.  With one core, ``fn(item)`` runs
+    first, in this process."""
+    check_mode(mode)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:   # not on Linux
+        cores = os.cpu_count() or 1
+    if cores < 2:
+        out = fn(item)
+        yield lambda: out
+        return
+    if parallel_mode(mode, 2) != "processes":
+        with ThreadPoolExecutor(1) as ex:
+            yield ex.submit(fn, item).result
+        return
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    with warnings.catch_warnings():   # (as in worker_pool)
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
+        proc = ctx.Process(target=_run_beside, args=(fn, item, send), daemon=True)
+        proc.start()
+    send.close()
+
+    def wait():
+        try:
+            kind, value = recv.recv()
+        except EOFError:
+            proc.join()
+            raise RuntimeError(f"{fn.__name__}: its worker process stopped (exit code "
+                               f"{proc.exitcode}) before it was done") from None
+        if kind == "raised":
+            raise value
+        return value
+
+    try:
+        yield wait
+    finally:
+        if proc.is_alive():
+            proc.terminate()
+        proc.join()
+        recv.close()
