@@ -11,6 +11,12 @@ and the largest difference of the pictures in 8-bit levels.
 
 Not counted: torch's import (about 2 s here), which the numpy path no longer pays at all.
 
+Then the whole save (``save_fit``, the clean tile made again each time): the tiling picture
+drawn beside the rest (``parallel="auto"``, :func:`escherkit.fit.workers.beside`) against
+the same save on one core, where the job runs first in this process (the order before
+beside), interleaved, best of ``--repeat``, and whether the folders' pictures, mesh and
+SVG are the same bytes.
+
     .venv/bin/python benchmarks/bench_saving.py              # 4 held-out outlines
     .venv/bin/python benchmarks/bench_saving.py --targets 2 --repeat 3
 """
@@ -101,10 +107,38 @@ def compare(path: Path, old, repeat: int) -> dict:
         back = torch.load(Path(tmp) / "a.pt", weights_only=True)
         same = all(torch.equal(x, back[k]) for k, x in tp.items())
     row["params.pt"] = (t_new, t_old, 0.0 if same else float("nan"))
+    row["save_fit"] = whole_save(fit, load_outline(path), repeat)
     print(f"{path.stem:14s} {fit.group:12s} {len(mesh.faces):5d} faces  " + "  ".join(
         f"{k}: {n:.3f} s vs {o:.3f} s ({o / n:.2f}x, diff {d:.0f})"
         for k, (n, o, d) in ((k, v) for k, v in row.items() if isinstance(v, tuple))))
     return row
+
+
+def whole_save(fit, outline, repeat: int) -> tuple[float, float, float]:
+    """``save_fit`` with the tiling picture drawn beside it, and on one core: (seconds,
+    seconds on one core, 0 where the folders hold the same bytes else nan)."""
+    from unittest import mock
+
+    from escherkit.fit import workers
+    from escherkit.fit.saving import save_fit
+
+    def folder(tmp, name):
+        save_fit(fit, Path(tmp) / name, outline=outline, overwrite=True)
+        return {p.name: p.read_bytes() for p in (Path(tmp) / name).iterdir()
+                if p.suffix in (".png", ".svg", ".obj")}
+
+    times = {"beside": [], "one core": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            t = time.perf_counter()
+            a = folder(tmp, "beside")
+            times["beside"].append(time.perf_counter() - t)
+            with mock.patch.object(workers.os, "sched_getaffinity", lambda pid: {0},
+                                   create=True):
+                t = time.perf_counter()
+                b = folder(tmp, "one")
+                times["one core"].append(time.perf_counter() - t)
+    return min(times["beside"]), min(times["one core"]), 0.0 if a == b else float("nan")
 
 
 def main(argv=None) -> list[dict]:
@@ -120,8 +154,8 @@ def main(argv=None) -> list[dict]:
     outlines = sorted((ROOT / "benchmarks" / "heldout").glob("*.txt"))[:args.targets]
     rows = [compare(path, old, args.repeat) for path in outlines]
     print("median ratio (previous torch path / numpy, best of "
-          f"{args.repeat}, same process):")
-    for k in ("tile.png 512", "tiling.png 1024", "params.pt"):
+          f"{args.repeat}, same process; save_fit: one core / beside):")
+    for k in ("tile.png 512", "tiling.png 1024", "params.pt", "save_fit"):
         r = [row[k][1] / row[k][0] for row in rows]
         new = statistics.median(row[k][0] for row in rows)
         previous = statistics.median(row[k][1] for row in rows)
