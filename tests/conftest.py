@@ -32,6 +32,20 @@ def random_theta(n_edges, sigma, seed):
     return torch.randn(n_edges, generator=g, dtype=torch.float64) * sigma
 
 
+def central_difference(f, P, h):
+    """d f / d P by central differences, one coordinate of ``P`` (any shape) at a time,
+    for a scalar function ``f`` of an array."""
+    P = np.asarray(P, dtype=np.float64)
+    num = np.zeros_like(P)
+    for k in np.ndindex(P.shape):
+        Q = P.copy()
+        Q[k] += h
+        up = f(Q)
+        Q[k] -= 2 * h
+        num[k] = (up - f(Q)) / (2 * h)
+    return num
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)

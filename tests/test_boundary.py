@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import central_difference
 
 import escherkit as ek
 from escherkit.fit import escherize as E
@@ -29,14 +30,7 @@ def test_barrier_gradient_is_its_finite_difference_and_it_is_zero_far_and_infini
     h = 0.4
     value, g = barrier(P, h)
     assert value > 0
-    num = np.zeros_like(P)
-    for i in range(len(P)):
-        for c in range(2):
-            Q = P.copy()
-            Q[i, c] += 1e-6
-            up = barrier(Q, h)[0]
-            Q[i, c] -= 2e-6
-            num[i, c] = (up - barrier(Q, h)[0]) / 2e-6
+    num = central_difference(lambda Q: barrier(Q, h)[0], P, 1e-6)
     assert np.abs(num - g).max() <= 1e-6 * np.abs(g).max()
     # a round outline whose parts are all farther apart than h: no barrier at all
     assert barrier(_flower(squash=1.0), 0.05) == (0.0, pytest.approx(np.zeros_like(P)))

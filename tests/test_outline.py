@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from conftest import central_difference
 from PIL import Image
 
 from escherkit import metrics
@@ -255,14 +256,8 @@ def test_thinness_is_zero_on_a_wide_outline_and_its_gradient_matches_differences
     for angle in (0.0, math.radians(10)):
         value, grad = thinness_value_grad(P, 0.1, angle)
         assert value > 0
-        num = np.zeros_like(P)
-        for i in range(len(P)):
-            for j in range(2):
-                Q = P.copy()
-                Q[i, j] += 1e-7
-                up = thinness_value_grad(Q, 0.1, angle)[0]
-                Q[i, j] -= 2e-7
-                num[i, j] = (up - thinness_value_grad(Q, 0.1, angle)[0]) / 2e-7
+        num = central_difference(lambda Q, a=angle: thinness_value_grad(Q, 0.1, a)[0], P,
+                                 1e-7)
         np.testing.assert_allclose(grad, num, atol=1e-6 * np.abs(grad).max())
     # the thread's two sides pushed apart lowers it; wider than ``width``: nothing left
     wide = P.copy()

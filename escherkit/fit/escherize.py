@@ -74,7 +74,6 @@ import contextlib
 import dataclasses
 import functools
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -114,7 +113,7 @@ from .outline import (
     thinness_value_grad,
 )
 from .saving import is_picture, save_fit, tile_from_outline
-from .workers import check_mode, worker_pool
+from .workers import check_mode, core_count, worker_pool
 
 __all__ = ["FitConfig", "FitResult", "boundary_space", "escherize_groups", "fit_group",
            "global_starts", "is_picture", "save_fit", "shape_groups"]
@@ -240,12 +239,7 @@ class FitConfig:
     def thread_count(self) -> int:
         """Workers of :func:`escherize_groups`: ``workers``, or with 0 one per core of
         this process (the result is the same for any count)."""
-        if self.workers:
-            return self.workers
-        try:
-            return max(1, len(os.sched_getaffinity(0)))
-        except AttributeError:   # not on Linux
-            return os.cpu_count() or 1
+        return self.workers or core_count()
 
     def to_dict(self) -> dict:
         return config_dict(self)

@@ -38,7 +38,8 @@ import sys
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["MODES", "Workers", "beside", "check_mode", "parallel_mode", "worker_pool"]
+__all__ = ["MODES", "Workers", "beside", "check_mode", "core_count", "parallel_mode",
+           "worker_pool"]
 
 MODES = ("auto", "processes", "threads")
 """The values of ``mode`` (:func:`worker_pool`) and of ``FitConfig.parallel``."""
@@ -108,20 +109,21 @@ class Workers:
         return self.start(fn, items)()
 
 
-def _process_pool(workers: int, mode: str):
-    """A forked pool of ``workers`` processes, or None where none can be made (no
-    semaphores: a container without /dev/shm) and ``mode`` allows threads instead."""
+def core_count() -> int:
+    """The cores this process may run on (its affinity on Linux, else the machine's)."""
     try:
-        with warnings.catch_warnings():
-            # (Python 3.12+ warns of fork in a process with threads: the workers run only
-            # numpy and SciPy on their own arrays and take no lock another thread may hold)
-            warnings.filterwarnings("ignore", category=DeprecationWarning,
-                                    message=".*fork.*")
-            return multiprocessing.get_context("fork").Pool(workers, initializer=_in_worker)
-    except OSError:
-        if mode == "processes":
-            raise
-        return None
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:   # not on Linux
+        return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def _quiet_fork():
+    # (Python 3.12+ warns of fork in a process with threads: the workers run only numpy
+    # and SciPy on their own arrays and take no lock another thread may hold)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
+        yield
 
 
 @contextlib.contextmanager
@@ -133,8 +135,13 @@ def worker_pool(workers: int, mode: str = "auto"):
     kind = parallel_mode(mode, workers)
     pool = None
     if kind == "processes":
-        pool = _process_pool(workers, mode)
-        if pool is None:
+        try:
+            with _quiet_fork():
+                pool = multiprocessing.get_context("fork").Pool(workers,
+                                                                initializer=_in_worker)
+        except OSError:   # no semaphores here (a container without /dev/shm): threads
+            if mode == "processes":
+                raise
             kind = "threads"
     if kind == "serial":
         yield Workers(kind)
@@ -181,11 +188,7 @@ def beside(fn, item, mode: str = "auto"):
     not waited for is stopped when the block ends.  With one core, ``fn(item)`` runs
     first, in this process."""
     check_mode(mode)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:   # not on Linux
-        cores = os.cpu_count() or 1
-    if cores < 2:
+    if core_count() < 2:
         out = fn(item)
         yield lambda: out
         return
@@ -195,8 +198,7 @@ def beside(fn, item, mode: str = "auto"):
         return
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
-    with warnings.catch_warnings():   # (as in worker_pool)
-        warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
+    with _quiet_fork():
         proc = ctx.Process(target=_run_beside, args=(fn, item, send), daemon=True)
         proc.start()
     send.close()
