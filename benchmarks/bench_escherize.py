@@ -270,13 +270,14 @@ def _meshing(groups: list, cfg) -> tuple[float, float]:
     cache (``fit.setup_cache``; made first where it has none).  ``_setup`` then holds
     them for the rest of the run."""
     names = [(get_group(g).name, cfg.resolution_for(g)) for g in groups]
+    f = cfg.graded_faces()
     saved = os.environ.get(setup_cache.CACHE_ENV)
     with single_thread():
         os.environ[setup_cache.CACHE_ENV] = "off"
         try:
             t0 = time.perf_counter()
             for g, r in names:
-                _setup.__wrapped__(g, r)
+                _setup.__wrapped__(g, r, f)
             made = time.perf_counter() - t0
         finally:
             if saved is None:
@@ -284,11 +285,11 @@ def _meshing(groups: list, cfg) -> tuple[float, float]:
             else:
                 os.environ[setup_cache.CACHE_ENV] = saved
         for g, r in names:     # (stored where the cache has none)
-            if setup_cache.load(g, r) is None:
-                _setup.__wrapped__(g, r)
+            if setup_cache.load(g, r, f) is None:
+                _setup.__wrapped__(g, r, f)
         t0 = time.perf_counter()
         for g, r in names:
-            _setup(g, r)
+            _setup(g, r, f)
         return made, time.perf_counter() - t0
 
 

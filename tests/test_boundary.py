@@ -104,7 +104,7 @@ def test_the_closest_outline_becomes_a_valid_tile_of_its_own_mesh(group):
     target = simplify_outline(load_outline("fish"), 60)
     cfg = E.FitConfig(**CFG)
     r = E.fit_group(target, group, cfg)
-    assert r.valid and r.mesh.remeshed and len(r.mesh.faces) >= 900   # (about 1000)
+    assert r.valid and r.clean and r.mesh.remeshed and len(r.mesh.faces) >= 900  # ~1000
     # the tile's outline is a refined outline, exactly (the closest that makes a tile)
     assert any(abs(r.distance - h["distance"]) < 1e-9 for h in r.history)
     assert _reproduces(r, cfg.weight_range)
@@ -120,7 +120,7 @@ def test_an_outline_that_makes_no_tile_is_refined_as_a_tutte_tile_instead(monkey
     monkeypatch.setattr(E, "tile_from_outline", refuse)
     cfg = E.FitConfig(**CFG)
     r = E.fit_group(target, "2222", cfg)
-    assert r.valid and not r.mesh.remeshed            # a tile of the regular mesh
+    assert r.valid and not r.clean and not r.mesh.remeshed   # of the regular mesh
     explored = [h for h in r.history if "followed" in h]
     assert explored and r.history[-1]["steps"] == cfg.steps
     assert r.distance == pytest.approx(procrustes_distance(r.tile[r.mesh.boundary_loop],

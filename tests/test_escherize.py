@@ -325,6 +325,63 @@ def test_cached_null_space_equals_a_fresh_one():
         np.testing.assert_array_equal(cached.loop, fresh.loop)
 
 
+@pytest.mark.parametrize("group", ["2222/hexagon", "xx", "632/pentagon", "o", "3*3"])
+def test_the_graded_fit_mesh_keeps_the_boundary_and_every_positive_weight_gives_a_tile(
+        group):
+    """The fit's graded mesh (FitConfig.mesh_faces): the regular mesh's boundary loop,
+    vertex for vertex at the same rest positions (so the same boundary space and starts),
+    around fewer interior vertices; random positive weights still give valid tiles
+    (the theorem on the new connectivity, checked in float64); a count no smaller than
+    the regular mesh's, or 0, gives the regular mesh itself."""
+    from escherkit.fit.escherize import _setup, fit_mesh
+    from escherkit.tile.tutte import TutteMap
+
+    res = FitConfig().resolution_for(group)
+    regular = ek.make_mesh(group, res)
+    graded = fit_mesh(group, res, 150)
+    assert graded.remeshed and graded.n_vertices < 0.6 * regular.n_vertices
+    b = len(regular.boundary_loop)
+    assert np.array_equal(graded.boundary_loop, np.arange(b))
+    np.testing.assert_array_equal(graded.vertices[graded.boundary_loop],
+                                  regular.vertices[regular.boundary_loop])
+    for k in range(len(regular.sides)):
+        assert len(graded.sides[k]) == len(regular.sides[k])
+    a, c = boundary_space(regular, group), boundary_space(graded, group)
+    np.testing.assert_allclose(a.N @ a.N.T, c.N @ c.N.T, atol=1e-12)
+    np.testing.assert_allclose(a.x0, c.x0, atol=1e-12)
+    tile_map = TutteMap(graded, group)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        theta = rng.normal(0.0, 2.0, graded.n_edges)
+        V = tile_map(theta, None)
+        report = ek.check_tile(graded, group, V)
+        assert report.ok, report
+    assert not fit_mesh(group, res, 0).remeshed
+    assert not fit_mesh(group, res, len(regular.faces)).remeshed
+    mesh, space = _setup(ek.get_group(group).name, res, 150)
+    assert mesh.remeshed and np.array_equal(mesh.faces, graded.faces)
+
+
+def test_a_fit_on_the_graded_mesh_is_saved_as_a_clean_tile(tmp_path):
+    """The graded fit mesh is a mesh of the rest tile, not of the fitted one: the save
+    triangulates the fitted tile anew (slivers within the 1% bar), as it does for the
+    regular mesh, and the saved run gives back the valid tile."""
+    from escherkit.fit.saving import save_fit
+
+    target = simplify_outline(load_outline("bird"), 60)
+    cfg = FitConfig(offsets=8, rotations=4, refine_corners=2, starts=1, fit_steps=10,
+                    steps=20, explore_steps=5)
+    fit = fit_group(target, "2222", cfg)
+    assert fit.valid and fit.mesh.remeshed and not fit.clean
+    assert fit.mesh.n_vertices < ek.make_mesh("2222", cfg.resolution_for("2222")).n_vertices
+    save_fit(fit, tmp_path / "run", outline=target)
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert "remesh" in result["save_seconds"]
+    assert result["quality"]["slivers"] <= 0.01
+    run = ek.load_run(tmp_path / "run")
+    assert len(run.mesh.faces) >= 900 and ek.check_tile(run.mesh, run.group, run.V).ok
+
+
 def lizard_space(group):
     """The lizard outline (60 points), the boundary space of ``group``'s 7-mesh and the
     target's dense sampling ``(Wd, tw)``."""
@@ -519,11 +576,13 @@ def test_the_disk_cache_gives_the_same_setup_and_fit_and_survives_bad_files(tmp_
 
     folder = tmp_path / "cache"
     monkeypatch.setenv("ESCHERKIT_CACHE_DIR", str(folder))
-    for name, res in [("632", 7), ("2222/hexagon", 6), ("*x", 6)]:
+    for name, res, faces in [("632", 7, 0), ("2222/hexagon", 6, 0), ("*x", 6, 0),
+                             ("2222/hexagon", 12, 150)]:
         g = ek.get_group(name)
-        made = E._setup.__wrapped__(name, res)
+        made = E._setup.__wrapped__(name, res, faces)
         assert len(list(folder.glob("*.npz"))) >= 1
-        again = E._from_cache(g, res, setup_cache.load(g.name, res))
+        again = E._from_cache(g, res, setup_cache.load(g.name, res, faces))
+        assert again[0].remeshed == made[0].remeshed == bool(faces)
         assert again is not None
         for a, b in zip(made, again):
             for key in ("vertices", "faces", "uv", "corners", "edges", "x0", "N", "Px0",
@@ -575,11 +634,12 @@ def test_the_disk_cache_gives_the_same_setup_and_fit_and_survives_bad_files(tmp_
     setup_cache.code_key.cache_clear()
     monkeypatch.setattr(setup_cache, "_FORMAT", setup_cache._FORMAT + 1)
     try:
-        assert setup_cache.code_key() != key and setup_cache.load("632", 6) is None
-        E._setup.__wrapped__("632", 6)
+        f = FitConfig().mesh_faces    # (the files the fits above made)
+        assert setup_cache.code_key() != key and setup_cache.load("632", 6, f) is None
+        E._setup.__wrapped__("632", 6, f)
         names = sorted(f.name for f in fresh.glob("*.npz"))
         assert len(names) == 2 and sum(key in n for n in names) == 1   # xx's old one left
-        assert setup_cache.load("632", 6) is not None
+        assert setup_cache.load("632", 6, f) is not None
     finally:
         setup_cache.code_key.cache_clear()
 

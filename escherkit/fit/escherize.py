@@ -89,6 +89,7 @@ from ..groups.lattice import lattice_kind, n_lattice_params
 from ..tile.bounds import MAX_EXTENT_RATIO
 from ..tile.checks import check_tile
 from ..tile.mesh import TileMesh, _shape_corners, make_mesh
+from ..tile.remesh import remesh_tile
 from ..tile.tutte import (
     TutteMap,
     shared_circulation,
@@ -157,6 +158,14 @@ class FitConfig:
     :func:`~escherkit.fit.outline.thinness_value_grad`): no mesh of such an outline is
     free of slivers.  0 turns either off; the distance reported is the procrustes
     distance alone.
+    ``mesh_faces``: the fit's mesh keeps the regular mesh's boundary loop (its resolution
+    from ``mesh_resolution`` or ``boundary_vertices``) and takes a graded interior of about
+    this many triangles, or as few as the boundary allows (:func:`fit_mesh`; 0: the
+    regular mesh, also wherever it is no larger).  Only the loop enters the distance, so
+    the fine boundary is what the fit needs; a coarse interior makes each step's
+    factorisation 3-8x cheaper.  Every positive weight still gives a valid tile, and the
+    saved tile is triangulated anew either way.  The "boundary" method keeps the regular
+    mesh.
     ``method``: how the starts are explored: "tutte" (the default, below) or "boundary" (in
     the space of tileable boundaries, kept simple, ``boundary_steps`` L-BFGS steps,
     :mod:`escherkit.fit.boundary`; a start that crosses itself is first followed by a Tutte
@@ -172,6 +181,7 @@ class FitConfig:
 
     boundary_vertices: int = 64
     mesh_resolution: int | None = None
+    mesh_faces: int = 150
     n_samples: int = 120
     offsets: int = 32
     rotations: int = 12
@@ -208,7 +218,7 @@ class FitConfig:
         if self.mesh_resolution is not None:
             check_int("mesh_resolution", self.mesh_resolution, 3,
                       what="None (from boundary_vertices) or an int >= 3")
-        for name in ("fit_steps", "steps", "explore_steps", "refine_corners",
+        for name in ("mesh_faces", "fit_steps", "steps", "explore_steps", "refine_corners",
                      "match_vertices", "refine_groups", "finish", "workers",
                      "boundary_steps", "realize"):
             check_int(name, getattr(self, name), 0)
@@ -236,6 +246,12 @@ class FitConfig:
         k = len(_shape_corners(get_group(group).corners))
         return max(3, round(self.boundary_vertices / k) + 1)
 
+    def graded_faces(self) -> int:
+        """``mesh_faces`` for the Tutte method; 0 (the regular mesh) for "boundary",
+        whose outlines are made tiles of their own mesh or, failing that, followed by a
+        Tutte tile of the regular one."""
+        return self.mesh_faces if self.method == "tutte" else 0
+
     def thread_count(self) -> int:
         """Workers of :func:`escherize_groups`: ``workers``, or with 0 one per core of
         this process (the result is the same for any count)."""
@@ -254,6 +270,9 @@ class FitResult:
     ``get_group(group).deformed(A)``.  ``phi`` turns that tile to the target's orientation.
     ``potential`` (F,): the face potential of the balanced Laplacian (the translation
     groups; ``OrbifoldTutte(mesh, group).potential``), None for the other groups.
+    ``clean``: the mesh is already a clean triangulation of this tile (the "boundary"
+    method's outline made a tile of its own); False for the fit's regular or graded
+    mesh, which :func:`~escherkit.fit.saving.save_fit` triangulates anew.
     """
 
     group: str
@@ -269,6 +288,7 @@ class FitResult:
     config: FitConfig
     history: list = field(default_factory=list)
     potential: np.ndarray | None = None
+    clean: bool = False
 
     @property
     def A(self) -> np.ndarray:
@@ -347,19 +367,40 @@ def boundary_space(mesh: TileMesh, group: GroupSpec | str) -> BoundarySpace:
     return BoundarySpace(loop, x0, N, corner_pos, param)
 
 
+def fit_mesh(group: GroupSpec | str, resolution: int, faces: int = 0) -> TileMesh:
+    """The mesh the outline fit moves: :func:`~escherkit.tile.mesh.make_mesh`'s at
+    ``resolution``, or, with ``faces``, its boundary loop (the same vertices, at the same
+    rest positions, so the same boundary space) around a graded interior of about
+    ``faces`` triangles, or as few as the boundary allows: the rest tile triangulated anew
+    (:func:`~escherkit.tile.remesh.remesh_tile`, no boundary edge split).  Where that mesh
+    would be no smaller, or cannot be made, the regular one."""
+    g = get_group(group).base
+    mesh = make_mesh(g, resolution)
+    if not faces or faces >= len(mesh.faces):
+        return mesh
+    try:
+        new, _ = remesh_tile(mesh, mesh.vertices, g, faces=faces, floors=(0.99,))
+    except ValueError:   # (a rest mesh that folds in float64: the regular one)
+        return mesh
+    if new.n_vertices >= mesh.n_vertices or len(new.boundary_loop) != len(mesh.boundary_loop):
+        return mesh
+    return new
+
+
 @functools.cache
-def _setup(group: str, resolution: int):
-    """``(mesh, space)`` of a group at a mesh resolution: made once per process (the mesh
-    keeps its Tutte system and fill-reducing ordering, the space its null space), read
-    from the disk cache where an earlier process made them (:mod:`.setup_cache`)."""
+def _setup(group: str, resolution: int, faces: int = 0):
+    """``(mesh, space)`` of a group at a mesh resolution (and the graded interior of
+    about ``faces`` triangles, :func:`fit_mesh`): made once per process (the mesh keeps
+    its Tutte system and fill-reducing ordering, the space its null space), read from the
+    disk cache where an earlier process made them (:mod:`.setup_cache`)."""
     g = get_group(group)
-    found = _from_cache(g, resolution, setup_cache.load(g.name, resolution))
+    found = _from_cache(g, resolution, setup_cache.load(g.name, resolution, faces))
     if found is None:
-        mesh = make_mesh(g, resolution)
+        mesh = fit_mesh(g, resolution, faces)
         space = boundary_space(mesh, g)
         system = tutte_system(mesh, g)
         system.fill_ordering()   # (before any thread factorises it)
-        setup_cache.store(g.name, resolution, _cache_arrays(mesh, space, system))
+        setup_cache.store(g.name, resolution, _cache_arrays(mesh, space, system), faces)
     else:
         mesh, space = found
     if len(tutte_system(mesh, g).roles.gauge):
@@ -374,7 +415,8 @@ def _cache_arrays(mesh: TileMesh, space: BoundarySpace, system) -> dict:
     return {"vertices": mesh.vertices, "faces": mesh.faces, "uv": mesh.uv,
             "sides": np.concatenate(mesh.sides), "side_sizes": np.array(
                 [len(x) for x in mesh.sides]), "corners": mesh.corners, "edges": mesh.edges,
-            "resolution": np.array(mesh.resolution), "x0": space.x0, "N": space.N,
+            "resolution": np.array(mesh.resolution), "remeshed": np.array(mesh.remeshed),
+            "x0": space.x0, "N": space.N,
             "corner_pos": space.corner_pos, "rest_param": space.rest_param,
             "perm": system.fill_ordering()[0], "ordering": np.array(system.ordering_used),
             "cost_names": np.array(sorted(costs), dtype=str),
@@ -391,7 +433,7 @@ def _from_cache(g: GroupSpec, resolution: int, z: dict | None):
         sides = tuple(np.split(z["sides"], np.cumsum(sizes)[:-1]))
         mesh = TileMesh(vertices=z["vertices"], faces=z["faces"], uv=z["uv"], sides=sides,
                         corners=z["corners"], edges=z["edges"], group=g.name,
-                        resolution=int(z["resolution"]))
+                        resolution=int(z["resolution"]), remeshed=bool(z["remeshed"]))
         loop = mesh.boundary_loop
         b = len(loop)
         if len(sides) != g.n_sides or z["x0"].shape != (2 * b,) or z["N"].ndim != 2 or \
@@ -896,14 +938,15 @@ class _Stage:
     starts: list[Start]
     seconds: float
     samples: np.ndarray = None    # the target's procrustes samples (n_samples, centred)
+    faces: int = 0                # of the graded interior (:func:`fit_mesh`; 0: regular)
 
     @property
     def mesh(self) -> TileMesh:
-        return _setup(self.group.name, self.resolution)[0]
+        return _setup(self.group.name, self.resolution, self.faces)[0]
 
     @property
     def space(self) -> BoundarySpace:
-        return _setup(self.group.name, self.resolution)[1]
+        return _setup(self.group.name, self.resolution, self.faces)[1]
 
     def __getstate__(self):    # (to a worker process: the group by its name; the mesh
         state = dict(self.__dict__)   # and space are made there once, by _setup)
@@ -930,7 +973,7 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
         raise ValueError(f"group {g.name} has only mirrors: its tile cannot change shape; "
                          f"expected one of {', '.join(shape_groups())}")
     resolution = cfg.resolution_for(g)
-    space = _setup(g.name, resolution)[1]
+    space = _setup(g.name, resolution, cfg.graded_faces())[1]
     kind = lattice_kind(g) if cfg.lattice else "none"
     sampling = sampling or _target_sampling(target)
     starts = global_starts(space, kind, target, offsets=cfg.offsets,
@@ -940,7 +983,8 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
                            sub=cfg.start_phases)
     samples = sampling[1] if cfg.n_samples == len(sampling[1]) else target_samples(
         target, cfg.n_samples)
-    return _Stage(g, target, resolution, kind, starts, time.perf_counter() - t0, samples)
+    return _Stage(g, target, resolution, kind, starts, time.perf_counter() - t0, samples,
+                  cfg.graded_faces())
 
 
 class _Adam:
@@ -1303,7 +1347,7 @@ def escherize_groups(target, groups=None, config: FitConfig | None = None,
         sampling = _target_sampling(target)
         if pmap.kind == "threads":
             for name in groups:   # the meshes and systems made once, before the threads
-                _setup(get_group(name).name, cfg.resolution_for(name))
+                _setup(get_group(name).name, cfg.resolution_for(name), cfg.graded_faces())
         clock = time.perf_counter()
         stages = _longest_first(pmap, _stage_job, [(target, name, cfg, sampling)
                                                    for name in groups], [
@@ -1450,7 +1494,8 @@ def _realized(c: _Candidate, cands: list, cfg: FitConfig) -> FitResult | None:
     return FitResult(g.name, mesh, np.asarray(theta), params, V, phi, dist,
                      st.starts[c.index].score, bool(report.ok), seconds, cfg,
                      _history(st, cands),
-                     potential=None if potential is None else np.asarray(potential))
+                     potential=None if potential is None else np.asarray(potential),
+                     clean=True)
 
 
 def _polish(c: _Candidate, cands: list, cfg: FitConfig) -> FitResult:

@@ -282,7 +282,7 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     tile = fit.V @ A.T
     found = None
     ways = ("remesh", "clean") if remesh else ("clean",)
-    if fit.mesh.remeshed:   # the fit's tile is a clean mesh already (tile_from_outline)
+    if getattr(fit, "clean", False):   # a clean mesh of its tile already (tile_from_outline)
         ways = ()
     for how in ways if clean else ():
         try:

@@ -70,18 +70,20 @@ def code_key() -> str:
     return h.hexdigest()[:16]
 
 
-def _path(folder: Path, group: str, resolution: int) -> Path:
+def _path(folder: Path, group: str, resolution: int, faces: int = 0) -> Path:
     name = group.encode().hex()   # group names hold '/' and '*'
-    return folder / f"setup-{name}-r{int(resolution)}-{code_key()}.npz"
+    graded = f"f{int(faces)}" if faces else ""
+    return folder / f"setup-{name}-r{int(resolution)}{graded}-{code_key()}.npz"
 
 
-def load(group: str, resolution: int) -> dict | None:
-    """The arrays stored for ``group`` at ``resolution`` by this code, or None (no cache,
-    no file, or a file that cannot be read)."""
+def load(group: str, resolution: int, faces: int = 0) -> dict | None:
+    """The arrays stored for ``group`` at ``resolution`` (and the graded interior of
+    ``faces`` triangles, 0: the regular mesh) by this code, or None (no cache, no file,
+    or a file that cannot be read)."""
     folder = cache_dir()
     if folder is None:
         return None
-    path = _path(folder, group, resolution)
+    path = _path(folder, group, resolution, faces)
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -94,14 +96,14 @@ MAX_BYTES = 32 * 2 ** 20
 resolution 256 one group's would be about 30 MB)."""
 
 
-def store(group: str, resolution: int, arrays: dict) -> bool:
-    """Keep ``arrays`` (name -> ndarray) for ``group`` at ``resolution``: written under a
-    temporary name and renamed.  False where the folder cannot be written (no error) or
-    the arrays hold more than :data:`MAX_BYTES`."""
+def store(group: str, resolution: int, arrays: dict, faces: int = 0) -> bool:
+    """Keep ``arrays`` (name -> ndarray) for ``group`` at ``resolution`` (and ``faces``,
+    as :func:`load`): written under a temporary name and renamed.  False where the
+    folder cannot be written (no error) or the arrays hold more than :data:`MAX_BYTES`."""
     folder = cache_dir()
     if folder is None or sum(np.asarray(a).nbytes for a in arrays.values()) > MAX_BYTES:
         return False
-    path = _path(folder, group, resolution)
+    path = _path(folder, group, resolution, faces)
     tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
