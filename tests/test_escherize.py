@@ -380,6 +380,15 @@ def test_a_fit_on_the_graded_mesh_is_saved_as_a_clean_tile(tmp_path):
     assert result["quality"]["slivers"] <= 0.01
     run = ek.load_run(tmp_path / "run")
     assert len(run.mesh.faces) >= 900 and ek.check_tile(run.mesh, run.group, run.V).ok
+    # the tiling picture, drawn from the fit's own tile while the clean one was made, is
+    # the picture of the saved tile (the window centred on the area centroid, the same
+    # for both triangulations of the outline)
+    from PIL import Image
+
+    drawn = np.asarray(Image.open(tmp_path / "run" / "tiling.png")).astype(int)
+    again = ek.tiling_image(run.mesh, run.V, run.texture, run.group, phi=run.phi, size=1024,
+                            dtype="uint8").astype(int)
+    assert drawn.shape == again.shape and np.mean(np.abs(drawn - again).max(-1) > 1) < 1e-3
 
 
 def lizard_space(group):

@@ -1096,6 +1096,7 @@ class _Run:
     loss: float = np.inf           # procrustes loss at the last step
     steps: int = 0                 # procrustes steps made
     before: list = field(default_factory=list)  # (parameter, its value before the step)
+    measures: tuple | None = None  # (distance, start distance) where a worker measured it
 
     def params(self, lattice: bool = True) -> list:
         """The arrays the optimiser moves: theta, the potential, the lattice."""
@@ -1191,7 +1192,7 @@ def _run_state(run: _Run) -> dict:
     and step count): all a run needs to go on elsewhere (:func:`_restored`)."""
     opt = run.opt
     return {"theta": run.theta, "phi": run.phi, "lat": run.lat, "shift": run.shift,
-            "loss": run.loss, "steps": run.steps,
+            "loss": run.loss, "steps": run.steps, "measures": run.measures,
             "adam": None if opt is None else (opt.m, opt.v, opt.t, opt.rates, opt.base)}
 
 
@@ -1200,7 +1201,7 @@ def _restored(stage: _Stage, index: int, state: dict, tile: _Tile) -> _Run:
     (the tile of this process)."""
     run = _Run(start=stage.starts[index], tile=tile, theta=state["theta"], phi=state["phi"],
                lat=state["lat"], shift=state["shift"], loss=state["loss"],
-               steps=state["steps"])
+               steps=state["steps"], measures=state.get("measures"))
     if state["adam"] is not None:
         run.opt = _Adam(run.params(), [])
         run.opt.m, run.opt.v, run.opt.t, run.opt.rates, run.opt.base = state["adam"]
@@ -1219,6 +1220,7 @@ def _explore_job(job) -> tuple[dict, float]:
     stage, index, cfg = job
     run = _new_run(stage, stage.starts[index], _Tile(stage, cfg))
     seconds = _explore_run(stage, run, cfg)
+    run.measures = _measures(stage, run, cfg)
     return _run_state(run), seconds
 
 
@@ -1229,6 +1231,7 @@ def _finish_job(job) -> tuple[dict, float]:
     t0 = time.perf_counter()
     run = _restored(stage, index, state, _Tile(stage, cfg))
     _refine_runs(stage, [run], steps, cfg)
+    run.measures = _measures(stage, run, cfg)
     return _run_state(run), time.perf_counter() - t0
 
 
@@ -1281,6 +1284,20 @@ def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
             run.loss = value
 
 
+def _measures(stage: _Stage, run: _Run, cfg: FitConfig, V: np.ndarray | None = None
+              ) -> tuple[float, float]:
+    """``(distance, start distance)`` of a run as it stands: the procrustes distance of its
+    tile (``V``, solved here when None, as :meth:`_Run.solve` solves a run whose last step
+    was judged) and of its start, both under the run's lattice map.  Measured by the worker
+    that made the run (:func:`_explore_job`, :func:`_finish_job`), so that the results
+    need one solve per group, not one per run."""
+    if V is None:
+        V = run.tile.solve(run.theta, run.phi)[0].reshape(-1, 2)
+    A = run.tile.lattice(run.lat)
+    return (procrustes_distance((V @ A.T)[stage.space.loop], stage.target, cfg.n_samples),
+            procrustes_distance(run.start.x @ A.T, stage.target, cfg.n_samples))
+
+
 def _checked(mesh: TileMesh, group: GroupSpec, V: np.ndarray, A: np.ndarray) -> bool:
     """:func:`check_tile` of the tile as it is saved: under its lattice map."""
     return check_tile(mesh, group.deformed(A), V @ A.T).ok
@@ -1295,17 +1312,19 @@ def _result(stage: _Stage, runs: list[_Run], cfg: FitConfig,
     history = []
     best = None
     for si, run in enumerate(runs):
-        x, _, _ = run.solve()
-        V = x.reshape(-1, 2)
-        A = run.tile.lattice(run.lat)
-        dist = procrustes_distance((V @ A.T)[space.loop], target, cfg.n_samples)
-        start_dist = procrustes_distance(run.start.x @ A.T, target, cfg.n_samples)
+        V = None
+        if run.measures is None:   # (else measured where it ran: the same numbers)
+            V = run.solve()[0].reshape(-1, 2)
+        dist, start_dist = run.measures or _measures(stage, run, cfg, V)
         history.append({"start": si, "start_score": run.start.score,
                         "start_distance": start_dist, "distance": dist,
                         "steps": run.steps})
         if best is None or dist < best[0]:
-            best = (dist, run, V, A, start_dist)
-    dist, run, V, A, start_dist = best
+            best = (dist, run, V, start_dist)
+    dist, run, V, start_dist = best
+    A = run.tile.lattice(run.lat)
+    if V is None:
+        V = run.tile.solve(run.theta, run.phi)[0].reshape(-1, 2)
     valid = _checked(mesh, g, V, A) if check else None
     phi = procrustes_align((V @ A.T)[space.loop], target, cfg.n_samples)["rotation"]
     lat = run.lat if run.tile.n_lat else np.zeros(n_lattice_params(g))

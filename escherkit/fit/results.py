@@ -10,6 +10,7 @@ not import it to save.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -78,7 +79,7 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
               history: list, summary: dict, tiling_size: int = 1024,
               report: TileReport | None = None,
               note: str = "saving the results", colouring: str = "proper",
-              parallel: str = "threads") -> TileReport:
+              parallel: str = "threads", tiling=None) -> TileReport:
     """Write a finished run: config.json, params.pt, history.csv, texture.png, tile.png,
     mesh.obj (+ .mtl, .png), tiling.png, tiling.svg and result.json (``summary`` plus
     the validity numbers), the folder marked INCOMPLETE until the last is written.
@@ -90,8 +91,10 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
     (``"none"`` shows a picture texture untinted).  ``parallel``: where the tiling
     picture is drawn while the rest is written (:func:`~escherkit.fit.workers.beside`):
     "threads" (the default: a process that holds a model or a GPU context is not forked)
-    or "auto" (a forked process on Linux, as the escherize command's save does).  The
-    caller holds the folder's lock.
+    or "auto" (a forked process on Linux, as the escherize command's save does).
+    ``tiling``: a function that gives the tiling picture's PNG bytes, drawn elsewhere
+    (:func:`~escherkit.fit.saving.save_fit` draws an outline tile's from the fit's tile
+    while it makes the clean one); None: drawn here.  The caller holds the folder's lock.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -109,8 +112,9 @@ def write_run(run_dir, config: OptimizeConfig, mesh: TileMesh, V: np.ndarray,
     tex = np.ascontiguousarray(texture, dtype=np.float32)
     # the tiling picture (the longest part of saving: 0.3 s at 1024 px) is drawn beside
     # this process while it writes the rest; the same bytes as drawn here
-    with beside(_tiling_png, (mesh, V, tex, group, phi, tiling_size, colouring),
-                parallel) as tiling:
+    drawing = contextlib.nullcontext(tiling) if tiling is not None else beside(
+        _tiling_png, (mesh, V, tex, group, phi, tiling_size, colouring), parallel)
+    with drawing as tiling:
         save_obj(run_dir / "mesh.obj", mesh, V, texture=texture)
         ppu = 512 / float(np.max(np.ptp(V, axis=0)))
         picture = render_tile_image(mesh, V, tex, pixels_per_unit=ppu, band=None)

@@ -36,6 +36,7 @@ its interior is whatever the boundary's weights left (fans of slivers).  Saving 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -61,6 +62,7 @@ from ..tile.quality import (
 )
 from ..tile.remesh import BOUNDARY_FLOORS, remesh_outline, remesh_tile
 from ..tile.tutte import TutteMap
+from . import results
 from .configs import OptimizeConfig, legacy_config
 from .outline import (
     PICTURE_SUFFIXES,
@@ -70,7 +72,7 @@ from .outline import (
     resample_closed,
 )
 from .results import OptimizeResult, write_run
-from .workers import check_mode
+from .workers import beside, check_mode
 
 __all__ = ["SavedTile", "carry_outline", "carry_picture", "is_picture", "prepare_tile", "save_fit"]
 
@@ -276,10 +278,8 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     re-triangulation, a baseline); ``clean=False`` keeps the fit's tile as it is.
     """
     seconds, notes = {}, []
-    g = get_group(fit.group)
+    g, deformed, tile = _fit_tile(fit)
     A = fit.A
-    deformed = g.deformed(A) if fit.config.lattice and len(fit.lattice_params) else g
-    tile = fit.V @ A.T
     found = None
     ways = ("remesh", "clean") if remesh else ("clean",)
     if getattr(fit, "clean", False):   # a clean mesh of its tile already (tile_from_outline)
@@ -322,6 +322,15 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     return SavedTile(mesh, V, deformed, np.asarray(theta), potential,
                      np.asarray(fit.lattice_params), phi, texture, picture is not None,
                      report, quality, seconds, notes)
+
+
+def _fit_tile(fit) -> tuple:
+    """``(group, deformed group, tile)`` of a fit: the tile ``V @ A.T`` of the group under
+    the fit's lattice map (the canonical group where the lattice is fixed)."""
+    g = get_group(fit.group)
+    A = fit.A
+    deformed = g.deformed(A) if fit.config.lattice and len(fit.lattice_params) else g
+    return g, deformed, fit.V @ A.T
 
 
 #: The re-triangulations :func:`prepare_tile` tries in turn (:func:`remesh_tile`'s
@@ -436,7 +445,29 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
     refuse_existing_run(out_dir, overwrite, legacy_config)
     if picture is None and is_picture(target):
         picture = load_picture(target)
-    saved = prepare_tile(fit, picture, outline, clean, texture_size)
+    early = contextlib.nullcontext()
+    if picture is None:
+        # a flat texture: the tiling picture shows only the outline, the same for the
+        # fit's mesh as for the clean one, so it is drawn beside the re-triangulation
+        _, deformed, tile = _fit_tile(fit)
+        flat = np.full((1, texture_size, texture_size), FLAT_GREY, dtype=np.float32)
+        early = beside(results._tiling_png, (fit.mesh, tile, flat, deformed, float(fit.phi),
+                                             tiling_size, "proper"), parallel)
+    with early as tiling:
+        return _save(fit, out_dir, target, table, picture, outline, tiling_size,
+                     render_size, texture_size, extra, overwrite, clean, parallel, t0,
+                     tiling)
+
+
+#: The grey of a saved outline tile's flat texture.
+FLAT_GREY = 0.9
+
+
+def _save(fit, out_dir, target, table, picture, outline, tiling_size, render_size,
+          texture_size, extra, overwrite, clean, parallel, t0, tiling):
+    """:func:`save_fit` once its tiling picture is being drawn (``tiling``: waits for its
+    PNG bytes; None: drawn by :func:`write_run`)."""
+    saved = prepare_tile(fit, picture, outline, clean, texture_size, grey=FLAT_GREY)
     shown = None if not isinstance(target, (str, Path)) else str(target)
     spec = {"kind": "image", "target": picture.source} if saved.picture else \
         {"kind": "outline", "target": shown}
@@ -478,7 +509,7 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
                                saved.texture, params, [], fields, tiling_size=tiling_size,
                                report=saved.report, note="saving the fitted tile",
                                colouring="none" if saved.texture.shape[0] == 3 else "proper",
-                               parallel=parallel)
+                               parallel=parallel, tiling=tiling)
         except BaseException:
             # nothing to resume from (the fit is in memory): what this save began goes,
             # a folder it found empty is left empty (a run it overwrote stays marked)

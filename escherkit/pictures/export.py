@@ -204,7 +204,8 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
                  (width_mm if height_mm is None else height_mm) - 2 * margin_mm)
         if not (inner[0] > 0 and inner[1] > 0):
             raise ValueError(f"margin_mm: expected less than half the page, got {margin_mm}")
-        canonical, extent = _frame_copies(group, V, phi, inner, cells, cell_mm, extent)
+        canonical, extent = _frame_copies(group, V, phi, inner, cells, cell_mm, extent,
+                                          np.asarray(mesh.faces))
     else:
         canonical = tile_copies(group, V, rings)
     maps = shown_maps(canonical, phi)
@@ -248,11 +249,13 @@ def save_tiling_svg(path, mesh: TileMesh, V, group: GroupSpec | str, tile_png=No
 
 
 def _frame_copies(group: GroupSpec, V: np.ndarray, phi: float, inner, cells, cell_mm,
-                  extent):
+                  extent, faces=None):
     """The canonical maps of the copies that meet a frame of ``inner`` (width, height) mm
-    (window ``extent``, by default from ``cells`` or ``cell_mm``), and that window."""
+    (window ``extent``, by default from ``cells`` or ``cell_mm``, centred on the area
+    centroid of the tile's ``faces``), and that window."""
     if extent is None:
-        extent = frame_extent(group, V, phi, inner[::-1], cells=cells, cell_size=cell_mm)
+        extent = frame_extent(group, V, phi, inner[::-1], cells=cells, cell_size=cell_mm,
+                              faces=faces)
     extent = checked_extent(extent)
     canonical = window_copies(group, V, phi, extent, advice="fewer cells, a larger cell_mm "
                               "or a smaller page")

@@ -487,11 +487,13 @@ def default_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, aspect: fl
 
 
 def frame_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, size=(1.0, 1.0),
-                 cells: float | None = None, cell_size: float | None = None
-                 ) -> tuple[float, float, float, float]:
+                 cells: float | None = None, cell_size: float | None = None,
+                 faces: np.ndarray | None = None) -> tuple[float, float, float, float]:
     """The window ``(xmin, xmax, ymin, ymax)`` (shown frame) of a frame of ``size``
     ``(H, W)``, centred on the tile, with the frame's aspect: what a tiling picture of
-    that size covers, edge to edge.
+    that size covers, edge to edge.  The centre is the tile's area centroid when its
+    ``faces`` are given (the same for any triangulation of the same outline), else the
+    mean of its vertices ``V``.
 
     The scale is set by one of (the cell is a square of one lattice cell's area):
 
@@ -517,9 +519,21 @@ def frame_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, size=(1.0, 1
         if not (isinstance(cells, (int, float)) and math.isfinite(cells) and cells > 0):
             raise ValueError(f"cells: expected a positive number, got {cells!r}")
         per_unit = min(H, W) / (float(cells) * side)
-    cx, cy = rotation(phi) @ V.mean(axis=0)
+    cx, cy = rotation(phi) @ (V.mean(axis=0) if faces is None else area_centroid(V, faces))
     hw, hh = 0.5 * W / per_unit, 0.5 * H / per_unit
     return (cx - hw, cx + hw, cy - hh, cy + hh)
+
+
+def area_centroid(V: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The centroid (2,) of the area of the triangles ``faces`` of ``V`` (the vertex mean
+    where they have no area)."""
+    a, b, c = V[faces[:, 0]], V[faces[:, 1]], V[faces[:, 2]]
+    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                        - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    total = float(area.sum())
+    if not total > 0:
+        return V.mean(axis=0)
+    return (area[:, None] * (a + b + c)).sum(0) / (3.0 * total)
 
 
 def copies_meeting(group: GroupSpec, V: np.ndarray, canonical: np.ndarray, phi: float,
@@ -895,7 +909,8 @@ def tiling_image(mesh: TileMesh, V, texture, group: GroupSpec | str, phi: float 
     phi = float(phi)
     # 1. window and copies
     if extent is None:
-        extent = frame_extent(group, V, phi, (H, W), cells=cells, cell_size=cell_size)
+        extent = frame_extent(group, V, phi, (H, W), cells=cells, cell_size=cell_size,
+                              faces=np.asarray(mesh.faces))
     extent = checked_extent(extent)
     canonical = window_copies(group, V, phi, extent, rings)
     maps = shown_maps(canonical, phi)
