@@ -123,6 +123,9 @@ def _add_escherize(sub) -> None:
     e.add_argument("--fixed-lattice", action="store_true",
                    help="keep the group's canonical lattice (by default its area-preserving "
                         "shear/stretch is optimised with the tile)")
+    e.add_argument("--mesh-faces", type=int, default=FitConfig.mesh_faces,
+                   help="fit: triangles of the graded mesh's interior inside the fine "
+                        "boundary, 0 for the group's regular mesh (default: %(default)s)")
     _common(e, steps=400, size=128, batch=1, mesh=24)
     e.set_defaults(group="auto", steps=None, mesh_resolution=None,
                    weight_range=[0.005, 0.995], texture_size=128)
@@ -391,7 +394,8 @@ def _escherize(args) -> int:
         kw = {"steps": args.steps} if args.steps is not None else {}
         config = FitConfig(mesh_resolution=args.mesh_resolution, seed=args.seed,
                            weight_range=tuple(args.weight_range),
-                           lattice=not args.fixed_lattice, **kw)
+                           lattice=not args.fixed_lattice, mesh_faces=args.mesh_faces,
+                           **kw)
 
         def progress(row):
             if not row["refined"]:

@@ -136,6 +136,21 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, words):
     assert not (tmp_path / "x").exists()  # refused before anything is written
 
 
+def test_the_fit_mesh_is_chosen_on_the_command_line(tmp_path, capsys):
+    """--mesh-faces 0 fits on the group's regular mesh (saved as the fit's config); a
+    negative count is a one-line error before anything is written."""
+    out = tmp_path / "regular"
+    assert main(["escherize", "--target", "bird", "--group", "2222", "--steps", "2",
+                 "--mesh-faces", "0", "--out", str(out)]) == 0
+    assert json.loads((out / "result.json").read_text())["fit_config"]["mesh_faces"] == 0
+    capsys.readouterr()
+    rc = main(["escherize", "--target", "bird", "--group", "2222", "--mesh-faces", "-1",
+               "--out", str(tmp_path / "x")])
+    assert rc == 2
+    _one_line_error(capsys, "mesh_faces: expected a non-negative int, got -1")
+    assert not (tmp_path / "x").exists()
+
+
 def test_cuda_without_cuda_is_a_clear_error(tmp_path, capsys):
     import torch
 

@@ -37,6 +37,7 @@ def test_a_field_both_configs_hold_is_refused_in_the_same_words(field, value):
     ("lr", 0.0, "0.0"), ("lr_lattice", float("inf"), "inf"), ("lr_potential", "0.1", "'0.1'"),
     ("lr_end", -1.0, "-1.0"), ("simple_starts", 0, "0"), ("potential", None, "None"),
     ("offsets", 0, "0"), ("finish", -1, "-1"), ("boundary_vertices", True, "True"),
+    ("mesh_faces", -5, "-5"), ("mesh_faces", 150.0, "150.0"),
 ])
 def test_every_fit_config_field_is_checked(field, value, got):
     msg = _message(FitConfig, **{field: value})
