@@ -1251,6 +1251,10 @@ def _pool_map(fn, items: list, workers: int) -> list:
         return pool.map(fn, items)
 
 
+#: Steps of the refinement between two searches of the tile outline's best phase.
+PHASE_EVERY = 5
+
+
 def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
     """``steps`` more steps of each run on the procrustes distance to the target plus
     the thinness of its outline (:func:`~escherkit.fit.outline.thinness_value_grad`;
@@ -1265,7 +1269,7 @@ def _refine_runs(stage: _Stage, runs: list[_Run], steps: int, cfg: FitConfig):
         sharp = math.radians(cfg.min_angle)
         for _ in range(steps):
             _decayed(run.opt, run.steps, cfg.steps, cfg.lr_end)
-            recompute = run.steps % 5 == 0 or run.shift is None
+            recompute = run.steps % PHASE_EVERY == 0 or run.shift is None
 
             def loss(P, run=run, recompute=recompute, width=width, sharp=sharp):
                 if recompute:
