@@ -35,7 +35,10 @@ For one group the search runs in two stages (issue 8, items 3-6; issue 20, item 
    (:func:`escherkit.fit.outline.procrustes_loss`), plus what the outline pays for
    threads and needle tips (``FitConfig.min_width``, ``min_angle``: no mesh of those is
    free of slivers): every iterate is a valid tile (paper, Theorem 1), and a step costs
-   one sparse factorisation and one adjoint solve.
+   one sparse factorisation and one adjoint solve.  The mesh it moves is graded
+   (:func:`fit_mesh`, ``FitConfig.mesh_faces``): the regular mesh's boundary loop, which
+   is all the distance sees, around a coarse interior, so that a factorisation costs a
+   third to an eighth of the regular mesh's.
 
 Several starts are refined (the better half of them simple boundaries: the closest
 placements often self-intersect) and the best by procrustes distance is kept; every
@@ -63,7 +66,8 @@ step is numpy on small arrays, which holds the GIL: threads gain 1.1x on two cor
 processes 1.8x), threads elsewhere.  A run's state goes to a worker and comes back
 (:func:`_run_state`, :func:`_restored`); every run is independent, so the result is the
 same for any count and either kind, and the long jobs are handed out first
-(:func:`_cost_rank`) so that the workers end together.  Of the explored groups only
+(:func:`_cost_rank`) so that the workers end together; each run's distances are measured
+by the worker that made it (:func:`_measures`).  Of the explored groups only
 those closer than the best valid tile so far are checked (:func:`~escherkit.check_tile`,
 closest first).
 """
