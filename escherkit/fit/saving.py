@@ -266,8 +266,12 @@ def carry_picture(mesh, tile: np.ndarray, outline: np.ndarray, picture: Picture,
 
 
 # ----------------------------------------------------------------------- the saved tile
+#: The grey of a saved outline tile's flat texture.
+FLAT_GREY = 0.9
+
+
 def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None = None,
-                 clean: bool = True, texture_size: int = 128, grey: float = 0.9,
+                 clean: bool = True, texture_size: int = 128, grey: float = FLAT_GREY,
                  remesh: bool = True) -> SavedTile:
     """The tile :func:`save_fit` writes (steps 1-4 of the module docs), without writing.
 
@@ -282,7 +286,7 @@ def prepare_tile(fit, picture: Picture | None = None, outline: np.ndarray | None
     A = fit.A
     found = None
     ways = ("remesh", "clean") if remesh else ("clean",)
-    if getattr(fit, "clean", False):   # a clean mesh of its tile already (tile_from_outline)
+    if fit.clean:   # a clean mesh of its tile already (tile_from_outline)
         ways = ()
     for how in ways if clean else ():
         try:
@@ -445,75 +449,63 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
     refuse_existing_run(out_dir, overwrite, legacy_config)
     if picture is None and is_picture(target):
         picture = load_picture(target)
-    early = contextlib.nullcontext()
-    if picture is None:
-        # a flat texture: the tiling picture shows only the outline, the same for the
-        # fit's mesh as for the clean one, so it is drawn beside the re-triangulation
-        _, deformed, tile = _fit_tile(fit)
-        flat = np.full((1, texture_size, texture_size), FLAT_GREY, dtype=np.float32)
-        early = beside(results._tiling_png, (fit.mesh, tile, flat, deformed, float(fit.phi),
-                                             tiling_size, "proper"), parallel)
-    with early as tiling:
-        return _save(fit, out_dir, target, table, picture, outline, tiling_size,
-                     render_size, texture_size, extra, overwrite, clean, parallel, t0,
-                     tiling)
-
-
-#: The grey of a saved outline tile's flat texture.
-FLAT_GREY = 0.9
-
-
-def _save(fit, out_dir, target, table, picture, outline, tiling_size, render_size,
-          texture_size, extra, overwrite, clean, parallel, t0, tiling):
-    """:func:`save_fit` once its tiling picture is being drawn (``tiling``: waits for its
-    PNG bytes; None: drawn by :func:`write_run`)."""
-    saved = prepare_tile(fit, picture, outline, clean, texture_size, grey=FLAT_GREY)
-    shown = None if not isinstance(target, (str, Path)) else str(target)
-    spec = {"kind": "image", "target": picture.source} if saved.picture else \
-        {"kind": "outline", "target": shown}
-    T = saved.texture.shape[-1]
-    config = OptimizeConfig(
-        group=fit.group, guidance=spec, mesh_resolution=fit.mesh.resolution,
-        render_size=render_size, batch_size=1, steps=0, texture_size=min(T, 4096),
-        rgb=saved.texture.shape[0] == 3, random_background=False, texture_drop=0.0,
-        augment=False, lattice=fit.config.lattice,
-        weight_range=list(fit.config.weight_range), seed=fit.config.seed, lr_texture=0.05,
-        check_files=False)
-    params = {"theta": np.array(saved.theta, dtype=np.float64),
-              "phi": np.array(saved.phi, dtype=np.float64),
-              "lattice": np.array(saved.lattice_params, dtype=np.float64)}
-    if saved.potential is not None:
-        params["potential"] = np.array(saved.potential, dtype=np.float64)
-    params.update(mesh_arrays(saved.mesh))
-    params["uv"] = np.ascontiguousarray(saved.mesh.uv, dtype=np.float64)
-    if saved.picture:
-        params["texture"] = np.round(saved.texture * 255).astype(np.uint8)
-    else:
-        grey = float(saved.texture.flat[0])
-        params["texture_logits"] = np.full(saved.texture.shape, math.log(
-            grey - 0.05) - math.log(0.95 - grey), dtype=np.float32)
-    fields = {"procrustes_distance": fit.distance, "group": fit.group,
-              "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
-              "target": shown, "texture": "picture" if saved.picture else "flat",
-              "quality": saved.quality, "notes": saved.notes,
-              "lattice_params": saved.lattice_params.tolist(),
-              "groups_tried": table or [], **(extra or {})}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with RunLock(out_dir):
-        refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that it is ours
-        t1 = time.perf_counter()
-        fields["save_seconds"] = {**saved.seconds, "prepare": t1 - t0}
-        before = {p.name for p in out_dir.iterdir()}
-        try:
-            report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
-                               saved.texture, params, [], fields, tiling_size=tiling_size,
-                               report=saved.report, note="saving the fitted tile",
-                               colouring="none" if saved.texture.shape[0] == 3 else "proper",
-                               parallel=parallel, tiling=tiling)
-        except BaseException:
-            # nothing to resume from (the fit is in memory): what this save began goes,
-            # a folder it found empty is left empty (a run it overwrote stays marked)
-            _remove_new(out_dir, before)
-            raise
-    return OptimizeResult(saved.mesh, saved.group, saved.V, saved.phi, saved.theta,
-                          saved.texture, [], report, out_dir, config, saved.potential)
+    with contextlib.ExitStack() as stack:
+        tiling = None   # (None: write_run draws it)
+        if picture is None:
+            # a flat texture: the tiling picture shows only the outline, the same for the
+            # fit's mesh as for the clean one, so it is drawn beside the re-triangulation
+            _, deformed, tile = _fit_tile(fit)
+            flat = np.full((1, texture_size, texture_size), FLAT_GREY, dtype=np.float32)
+            tiling = stack.enter_context(beside(
+                results._tiling_png, (fit.mesh, tile, flat, deformed, float(fit.phi),
+                                      tiling_size, "proper"), parallel))
+        saved = prepare_tile(fit, picture, outline, clean, texture_size)
+        shown = None if not isinstance(target, (str, Path)) else str(target)
+        spec = {"kind": "image", "target": picture.source} if saved.picture else \
+            {"kind": "outline", "target": shown}
+        T = saved.texture.shape[-1]
+        config = OptimizeConfig(
+            group=fit.group, guidance=spec, mesh_resolution=fit.mesh.resolution,
+            render_size=render_size, batch_size=1, steps=0, texture_size=min(T, 4096),
+            rgb=saved.texture.shape[0] == 3, random_background=False, texture_drop=0.0,
+            augment=False, lattice=fit.config.lattice,
+            weight_range=list(fit.config.weight_range), seed=fit.config.seed, lr_texture=0.05,
+            check_files=False)
+        params = {"theta": np.array(saved.theta, dtype=np.float64),
+                  "phi": np.array(saved.phi, dtype=np.float64),
+                  "lattice": np.array(saved.lattice_params, dtype=np.float64)}
+        if saved.potential is not None:
+            params["potential"] = np.array(saved.potential, dtype=np.float64)
+        params.update(mesh_arrays(saved.mesh))
+        params["uv"] = np.ascontiguousarray(saved.mesh.uv, dtype=np.float64)
+        if saved.picture:
+            params["texture"] = np.round(saved.texture * 255).astype(np.uint8)
+        else:
+            grey = float(saved.texture.flat[0])
+            params["texture_logits"] = np.full(saved.texture.shape, math.log(
+                grey - 0.05) - math.log(0.95 - grey), dtype=np.float32)
+        fields = {"procrustes_distance": fit.distance, "group": fit.group,
+                  "fit_seconds": fit.seconds, "fit_config": fit.config.to_dict(),
+                  "target": shown, "texture": "picture" if saved.picture else "flat",
+                  "quality": saved.quality, "notes": saved.notes,
+                  "lattice_params": saved.lattice_params.tolist(),
+                  "groups_tried": table or [], **(extra or {})}
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with RunLock(out_dir):
+            refuse_existing_run(out_dir, overwrite, legacy_config)  # again, now that it is ours
+            t1 = time.perf_counter()
+            fields["save_seconds"] = {**saved.seconds, "prepare": t1 - t0}
+            before = {p.name for p in out_dir.iterdir()}
+            try:
+                report = write_run(out_dir, config, saved.mesh, saved.V, saved.group, saved.phi,
+                                   saved.texture, params, [], fields, tiling_size=tiling_size,
+                                   report=saved.report, note="saving the fitted tile",
+                                   colouring="none" if saved.texture.shape[0] == 3 else "proper",
+                                   parallel=parallel, tiling=tiling)
+            except BaseException:
+                # nothing to resume from (the fit is in memory): what this save began goes,
+                # a folder it found empty is left empty (a run it overwrote stays marked)
+                _remove_new(out_dir, before)
+                raise
+        return OptimizeResult(saved.mesh, saved.group, saved.V, saved.phi, saved.theta,
+                              saved.texture, [], report, out_dir, config, saved.potential)

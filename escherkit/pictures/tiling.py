@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..groups import GroupSpec, get_group
+from ..tile.bounds import signed_areas
 from ..tile.checks import tile_copies
 from ..tile.mesh import TileMesh
 from ._raster import boundary_edges, coverage, render_mesh, sample_bilinear
@@ -527,13 +528,12 @@ def frame_extent(group: GroupSpec, V: np.ndarray, phi: float = 0.0, size=(1.0, 1
 def area_centroid(V: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """The centroid (2,) of the area of the triangles ``faces`` of ``V`` (the vertex mean
     where they have no area)."""
-    a, b, c = V[faces[:, 0]], V[faces[:, 1]], V[faces[:, 2]]
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                        - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    area = np.abs(signed_areas(V, faces))
     total = float(area.sum())
     if not total > 0:
         return V.mean(axis=0)
-    return (area[:, None] * (a + b + c)).sum(0) / (3.0 * total)
+    corners = V[faces[:, 0]] + V[faces[:, 1]] + V[faces[:, 2]]
+    return (area[:, None] * corners).sum(0) / (3.0 * total)
 
 
 def copies_meeting(group: GroupSpec, V: np.ndarray, canonical: np.ndarray, phi: float,
