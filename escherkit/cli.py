@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import gc
 import json
+import os
 import signal
 import sys
 import threading
@@ -16,7 +18,9 @@ import escherkit as ek
 # numpy and SciPy only here: the escherize command, groups, --help and every check of the
 # arguments run without torch (its import takes about 2 s).  The commands that need it
 # (generate, the render loop, render-tiling, sweep) call the package's public names
-# (ek.optimize, ek.load_run, ek.sweep), which bind their module on first use.
+# (ek.optimize, ek.load_run, ek.sweep), which bind their module on first use.  _startup
+# first: numpy's unused submodules deferred before SciPy's import asks for them.
+from . import _startup  # noqa: F401
 from .data.picture import load_picture
 from .experiments import RESULTS
 from .fit.configs import OptimizeConfig, legacy_config, resolve_device
@@ -251,16 +255,33 @@ def _terminate_as_interrupt():
 
 
 def run() -> None:
-    """The ``escherkit`` command (and ``python -m escherkit``): :func:`main`, with the
-    garbage collector told that what is loaded by then stays (``gc.freeze``, before and
-    after): its full collections, during the run and at the interpreter's exit, then skip
-    the objects the imports made (half a million where torch is imported: 0.5-0.7 s of
-    such a command, most of it the exit's collections; tens of thousands without it); no
-    object is kept that would otherwise be freed before the process ends."""
+    """The ``escherkit`` command (and ``python -m escherkit``, ``python -m
+    escherkit.cli``): :func:`main`, with the garbage collector told that what is loaded
+    by then stays (``gc.freeze``): its full collections during the run then skip the
+    objects the imports made (half a million where torch is imported; tens of thousands
+    without it); no object is kept that would otherwise be freed before the process ends.
+    The end is :func:`_exit`'s."""
     gc.freeze()
-    code = main()
-    gc.freeze()
-    sys.exit(code)
+    _exit(main())
+
+
+def _exit(code: int) -> None:
+    """End the command with ``code``: the exit handlers (``atexit``) run and the standard
+    streams are flushed, as at a normal exit, and then the process ends (``os._exit``)
+    without the interpreter's teardown, which frees the hundreds of modules one by one:
+    0.07-0.1 s of an escherize command here, for nothing (by then every file is closed
+    and every worker joined).  ``sys.exit`` where the interpreter has no way to run the
+    handlers first."""
+    run_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_handlers is None:
+        sys.exit(code)
+    run_handlers()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):   # a closed pipe, a closed stream
+            pass
+    os._exit(code)
 
 
 def main(argv=None) -> int:
@@ -490,4 +511,4 @@ def _sweep(args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -16,7 +16,8 @@ PACKAGE = Path(ek.__file__).parent
 # low to high: a module may import its own wing and the wings before it in this list
 WINGS = ["_optional", "data", "groups", "tile", "render", "guidance", "io", "pictures", "fit",
          "studio", "experiments"]
-TOP = {"__init__", "__main__", "_moved", "cli", "metrics", "reports", "nbclean"}  # the edge
+TOP = {"__init__", "__main__", "_moved", "_startup", "cli", "metrics", "reports",
+       "nbclean"}  # the edge
 
 
 def _modules():

@@ -263,16 +263,24 @@ def test_the_command_is_main_with_the_collector_frozen_and_its_exit_code():
                           "--group", "nope", "--out", "unused"], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "nope" in bad.stderr
-    code = ("import gc, sys\n"
+    # the exit skips the interpreter's teardown (os._exit), not the exit handlers (they
+    # run, and see the collector frozen), nor what was printed but not yet flushed (a
+    # pipe is block-buffered), nor the exit code
+    code = ("import atexit, gc, sys\n"
             "from escherkit import cli\n"
-            "sys.argv = ['escherkit', 'groups']\n"
-            "try:\n"
-            "    cli.run()\n"
-            "except SystemExit as e:\n"
-            "    print('exit', e.code, gc.get_freeze_count() > 10000, file=sys.stderr)\n")
-    frozen = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            timeout=120)
-    assert frozen.stderr.strip().endswith("exit 0 True")
+            "atexit.register(lambda: print('handler', gc.get_freeze_count() > 10000, "
+            "file=sys.stderr))\n"
+            "sys.argv = ['escherkit', sys.argv[1]] + sys.argv[2:]\n"
+            "print('unflushed', end='')\n"
+            "cli.run()\n"
+            "print('never reached', file=sys.stderr)\n")
+    for argv, rc in ((["groups"], 0), (["render-tiling", "/nonexistent/run"], 2)):
+        done = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True,
+                              text=True, timeout=120)
+        assert done.returncode == rc, done.stderr
+        assert done.stderr.strip().endswith("handler True"), done.stderr
+        assert done.stdout.startswith("unflushed")
+        assert "never reached" not in done.stderr
 
 
 def test_escherize_runs_and_saves_without_torch(tmp_path):
@@ -296,3 +304,34 @@ def test_escherize_runs_and_saves_without_torch(tmp_path):
     tiling = np.asarray(Image.open(out / "tiling.png"))
     assert tile.shape == (512, 512, 4) and 0 < (tile[..., 3] > 0).mean() < 1
     assert tiling.shape == (1024, 1024, 3) and tiling.std() > 10   # a picture, not paper
+
+
+def test_numpy_extras_deferred_on_start_and_whole_when_used():
+    # escherkit.cli defers numpy.f2py and numpy.testing (SciPy's import would run them):
+    # neither runs on the command's start, and each works in full when first used
+    code = ("import sys, types\n"
+            "import escherkit.cli\n"
+            "import numpy as np, scipy.sparse\n"
+            "t = sys.modules['numpy.testing']\n"
+            "print('lazy', type(t) is not types.ModuleType, 'numpy.testing._private.utils' "
+            "not in sys.modules and 'numpy.f2py.crackfortran' not in sys.modules, "
+            "np.testing is t)\n"
+            "np.testing.assert_allclose(np.ones(2), [1.0, 1.0])\n"
+            "from numpy.testing import assert_array_equal\n"
+            "import numpy.f2py\n"
+            "print('used', callable(assert_array_equal), numpy.f2py.get_include().endswith("
+            "'src'), type(t) is types.ModuleType)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[:2] == ["lazy True True True", "used True True True"], \
+        done.stdout
+
+
+def test_numpy_extras_already_imported_are_left_alone():
+    import numpy.testing
+
+    from escherkit import _startup
+    assert _startup.defer_numpy_extras(("numpy.testing",)) == []
+    assert sys.modules["numpy.testing"] is numpy.testing
+    assert _startup.defer_numpy_extras(("numpy.no_such_module",)) == []

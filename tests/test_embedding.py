@@ -364,3 +364,20 @@ def test_the_numpy_tile_map_is_the_embedding(group, laplacian):
         tile_map(theta[:-1])
     with pytest.raises(ValueError, match="laplacian: expected"):
         TutteMap(mesh, group, laplacian="upwind")
+
+
+@pytest.mark.parametrize("name", ek.group_names())
+def test_the_complex_form_is_found_exactly_for_the_rotation_groups(name):
+    """The system is solved as n complex equations exactly where the group's copies are
+    all turned, never mirrored (o, 2222, 333, 442, 632 and their general tiles): then
+    every 2x2 block is a complex number, and the complex solve gives the real one."""
+    g = ek.get_group(name)
+    rotations_only = all(np.linalg.det(np.asarray(m)[:2, :2]) > 0 for m in g.cell_isometries)
+    mesh = ek.make_mesh(g, 5)
+    system = ek.OrbifoldTutte(mesh, g).system
+    assert (system.complex is not None) == rotations_only
+    if system.complex is not None:
+        w = np.random.default_rng(1).uniform(0.1, 0.9, mesh.n_edges)
+        x = system.factorize(w).solve()
+        A = system.matrix(w)
+        assert np.abs(A @ x - system.rhs).max() < 1e-10

@@ -333,16 +333,18 @@ class TutteSystem:
         half the unknowns and factorises about twice as fast.  ``None`` otherwise.
         """
         n = self.n
-        rng = np.random.default_rng(0)
-        A = self.matrix(rng.uniform(0.05, 0.95, self.n_edges)).tocsr()
-        B = self.matrix(rng.uniform(0.05, 0.95, self.n_edges)).tocsr()
-        for M in (A, B):
-            if (abs(M[0::2, 1::2] + M[1::2, 0::2]).max() > 0
-                    or abs(M[1::2, 1::2] - M[0::2, 0::2]).max() > 0):
-                return None
         bi, bj = self.rows // 2, self.cols // 2
         blocks, slot = np.unique(bj * n + bi, return_inverse=True)
         slot = slot.ravel()
+        # the test at two random weights, on the 2x2 blocks of the pattern (an entry
+        # outside the pattern is 0): every block [[a, -b], [b, a]], exactly
+        rng = np.random.default_rng(0)
+        blk = np.zeros((len(blocks), 2, 2))
+        for _ in range(2):
+            blk[slot, self.rows % 2, self.cols % 2] = self.const + self.coef @ rng.uniform(
+                0.05, 0.95, self.n_edges)
+            if np.any(blk[:, 0, 1] + blk[:, 1, 0] != 0) or np.any(blk[:, 1, 1] != blk[:, 0, 0]):
+                return None
         re = (self.rows % 2 == 0) & (self.cols % 2 == 0)
         im = (self.rows % 2 == 1) & (self.cols % 2 == 0)
         nb = len(blocks)
