@@ -1,5 +1,7 @@
 """The full theorem for the translation groups (issue 9, item 8) and the LP inverse (item 9)."""
 
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -174,3 +176,33 @@ def test_optimiser_trains_checkpoints_and_saves_the_potential(tmp_path):
     assert params["potential"].shape == (len(res.mesh.faces),)
     np.testing.assert_array_equal(res.potential, params["potential"].numpy())
     assert res.report.ok
+
+
+@pytest.mark.parametrize("backend", ["highspy", "scipy"])
+@pytest.mark.parametrize("name", ["o", "xx", "*x"])
+def test_the_balanced_inverse_gives_the_tile_back_on_either_solver(name, backend, monkeypatch):
+    """tile_parameters of a balanced tile: (theta, potential) that give the tile again, by
+    HiGHS through highspy or (where highspy is not installed) through scipy.optimize; the
+    two solvers find programs of the same optimum, and an infeasible one is None."""
+    from escherkit.tile import inverse
+
+    if backend == "scipy":
+        monkeypatch.setitem(sys.modules, "highspy", None)   # `import highspy` fails
+    else:
+        pytest.importorskip("highspy")
+    g = ek.get_group(name)
+    mesh = ek.make_mesh(g, 5)
+    emb = ek.OrbifoldTutte(mesh, g, weight_range=(0.005, 0.995))
+    V = draw(emb, np.random.default_rng(3), 1.0, 2.0)
+    theta, potential = inverse.tile_parameters(emb, V)
+    with torch.no_grad():
+        emb.theta.copy_(torch.as_tensor(theta))
+        emb.potential.copy_(torch.as_tensor(potential))
+        again = emb().numpy()
+    np.testing.assert_allclose(again, V, atol=1e-9)
+    # the optimum of a small program, and an infeasible one
+    A = np.array([[1.0, 1.0, -1.0]])
+    x, _ = inverse.solve_lp([1.0, 2.0, 0.0], A, [0.0, 0.0, 3.0], [np.inf, np.inf, 3.0])
+    np.testing.assert_allclose(x, [3.0, 0.0, 3.0], atol=1e-9)
+    x, message = inverse.solve_lp(np.zeros(2), np.array([[1.0, 1.0]]), 1.0, np.inf)
+    assert x is None and "nfeasible" in message

@@ -23,12 +23,61 @@ from .tutte import (
 _EPS = 1e-9
 
 
-def linprog(*args, **kwargs):
-    """``scipy.optimize.linprog``, imported when a tile first needs a linear program
-    (scipy.optimize is 0.1 s of the package's import, and most tiles need none)."""
-    from scipy.optimize import linprog as solve
+def solve_lp(cost, A_eq, lower, upper, solver: str = "choose", options: dict | None = None
+             ) -> tuple[np.ndarray | None, str]:
+    """``min cost @ x`` subject to ``A_eq @ x = 0`` and ``lower <= x <= upper`` (arrays;
+    +-inf where unbounded), by HiGHS: ``(x, message)``, ``x`` None where the program has no
+    optimum (infeasible).  ``solver``: HiGHS's "choose" (the default) or "ipm" (the
+    interior point method, with crossover to a vertex); ``options``: other HiGHS options
+    (tolerances).
 
-    return solve(*args, **kwargs)
+    Through ``highspy`` (HiGHS's own bindings, imported in 0.01 s) where it is installed,
+    else ``scipy.optimize.linprog``, which bundles the same solver but takes 0.2 s to
+    import (scipy.optimize brings scipy.fft, scipy.special and scipy.spatial): most tiles
+    need no linear program, and the saved tile of a translation group needs one."""
+    cost = np.asarray(cost, dtype=np.float64)
+    A = sp.csc_matrix(A_eq, dtype=np.float64)
+    lower, upper = (np.broadcast_to(np.asarray(v, dtype=np.float64), cost.shape)
+                    for v in (lower, upper))
+    try:
+        import highspy
+    except ImportError:
+        highspy = None
+    if highspy is not None:
+        return _highspy_lp(highspy, cost, A, lower, upper, solver, options or {})
+    from scipy.optimize import linprog
+
+    method = {"choose": "highs", "ipm": "highs-ipm"}[solver]
+    bounds = [(None if not np.isfinite(lo) else lo, None if not np.isfinite(hi) else hi)
+              for lo, hi in zip(lower, upper)]
+    res = linprog(cost, A_eq=A, b_eq=np.zeros(A.shape[0]), bounds=bounds, method=method,
+                  options=options or None)
+    return (res.x if res.status == 0 else None), str(res.message)
+
+
+def _highspy_lp(highspy, cost, A, lower, upper, solver, options):
+    inf = highspy.kHighsInf
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("solver", solver)
+    for key, value in options.items():
+        h.setOptionValue(key, value)
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
+    lp.col_cost_ = cost
+    lp.col_lower_ = np.where(np.isfinite(lower), lower, -inf)
+    lp.col_upper_ = np.where(np.isfinite(upper), upper, inf)
+    lp.row_lower_ = lp.row_upper_ = np.zeros(A.shape[0])
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = A.indices.astype(np.int32)
+    lp.a_matrix_.value_ = A.data
+    h.passModel(lp)
+    h.run()
+    status = h.getModelStatus()
+    if status != highspy.HighsModelStatus.kOptimal:
+        return None, h.modelStatusToString(status)
+    return np.array(h.getSolution().col_value, dtype=np.float64), "optimal"
 
 
 def _mvc(center: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -152,13 +201,14 @@ def harmonic_matrix(system, V) -> sp.csr_matrix:
     return (G @ system.coef).tocsr()[np.nonzero(keep)[0]]
 
 
-def _feasible(A_eq, n_var, bounds):
+def _feasible(A_eq, n_var, low, high):
+    """Weights in ``[low, high]`` (n_var,) that ``A_eq`` takes to 0, or None."""
     # the solver meets the equations to its feasibility tolerance (1e-7 by default, which
     # moves a nearly degenerate vertex by as much): ask for round-off
-    res = linprog(np.zeros(n_var), A_eq=A_eq, b_eq=np.zeros(A_eq.shape[0]), bounds=bounds,
-                  method="highs", options={"primal_feasibility_tolerance": 1e-10,
-                                           "dual_feasibility_tolerance": 1e-10})
-    return res.x if res.status == 0 else None
+    x, _ = solve_lp(np.zeros(n_var), A_eq, low, high,
+                    options={"primal_feasibility_tolerance": 1e-10,
+                             "dual_feasibility_tolerance": 1e-10})
+    return x
 
 
 def reproducing_theta(system, V, low: float | None = None, high: float | None = None,
@@ -197,7 +247,7 @@ def reproducing_theta(system, V, low: float | None = None, high: float | None = 
         sub = M[:, ids]
         sub = sub[np.unique(sub.nonzero()[0])]
         for low_, high_ in bounds:
-            x = _feasible(sub, len(ids), [(low_, high_)] * len(ids))
+            x = _feasible(sub, len(ids), low_, high_)
             if x is not None:
                 break
         if x is None:
@@ -218,7 +268,7 @@ def symmetric_weights(system, V):
     uniq, idx = np.unique(pair, return_inverse=True)
     T = sp.csr_matrix((np.ones(len(rev)), (np.arange(len(rev)), idx.ravel())),
                       shape=(len(rev), len(uniq)))
-    u = _feasible((M @ T).tocsr(), len(uniq), [(1.0, None)] * len(uniq))
+    u = _feasible((M @ T).tocsr(), len(uniq), 1.0, np.inf)
     return None if u is None else T @ u
 
 
@@ -233,9 +283,8 @@ def balanced_weights(system, V, circulation):
     A = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], F))]),
                    sp.hstack([D, -2 * circulation])]).tocsr()
     cost = np.concatenate([np.ones(E), np.zeros(F)])  # the smallest such weights
-    res = linprog(cost, A_eq=A, b_eq=np.zeros(A.shape[0]),
-                  bounds=[(1.0, None)] * E + [(None, None)] * F, method="highs")
-    return None if res.status != 0 else (res.x[:E], res.x[E:])
+    x, _ = solve_lp(cost, A, np.r_[np.ones(E), np.full(F, -np.inf)], np.inf)
+    return None if x is None else (x[:E], x[E:])
 
 
 def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.01):
@@ -269,12 +318,12 @@ def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.
                                                              np.r_[und, rev[und]])), shape=(U, E))
     A_eq = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], F))]),
                       sp.hstack([pairs, -2.0 * C[und]])]).tocsr()
-    res = linprog(np.r_[np.ones(E), np.zeros(F)], A_eq=A_eq, b_eq=np.zeros(A_eq.shape[0]),
-                  bounds=[(1.0, None)] * E + [(None, None)] * F, method="highs-ipm")
-    if res.status != 0:
+    x, message = solve_lp(np.r_[np.ones(E), np.zeros(F)], A_eq,
+                          np.r_[np.ones(E), np.full(F, -np.inf)], np.inf, solver="ipm")
+    if x is None:
         raise ValueError("V: expected a valid tile of the group, got one that no balanced "
-                         f"drift-free weights reproduce (linear program: {res.message})")
-    w, phi = res.x[:E], res.x[E:]
+                         f"drift-free weights reproduce (linear program: {message})")
+    w, phi = x[:E], x[E:]
     c = C @ phi      # (exactly antisymmetric, where w - w_rev meets it to round-off)
     a = 0.5 * (w + w[rev])
     w = a + c        # w_ij = a + c_ij, w_ji = a - c_ij
