@@ -464,11 +464,25 @@ def _target_at(Wd: np.ndarray, t: np.ndarray) -> np.ndarray:
     f = u - fl
     g = 1 - f
     out = np.empty(t.shape + (2,))
-    for c in (0, 1):    # one coordinate at a time, from contiguous columns
-        col = np.ascontiguousarray(Wd[:, c])
-        nxt = np.roll(col, -1)                                   # Wd[(i + 1) % M]
+    for c, (col, nxt) in enumerate(_columns(Wd)):   # from contiguous columns
         np.add(g * col[i], f * nxt[i], out=out[..., c])
     return out
+
+
+def _columns(Wd: np.ndarray) -> tuple:
+    """``((x, x rolled by one), (y, y rolled by one))`` of the outline Wd (M,2), contiguous:
+    made once for the last outline given (a global stage reads one outline's thousands of
+    times; it never changes it)."""
+    last = _COLUMNS
+    if last and last[0] is Wd:
+        return last[1]
+    cols = tuple((col, np.roll(col, -1)) for col in (np.ascontiguousarray(Wd[:, c])
+                                                      for c in (0, 1)))
+    _COLUMNS[:] = [Wd, cols]
+    return cols
+
+
+_COLUMNS: list = []
 
 
 def _params_from_corners(space: BoundarySpace, tau: np.ndarray) -> np.ndarray:
@@ -604,19 +618,20 @@ def _solve_starts(space: BoundarySpace, kind: str, w: np.ndarray, R: np.ndarray 
     take the best of ``sub`` sub-sample phases of the whole-sample shifts."""
     K, b = w.shape[:2]
     N = space.N
+    pl, r = {"stretch": 2, "similarity": 4}.get(kind, 2), space.trans.shape[1]
+    # G (K, 2b, p): the linear part's columns, then the translations' (rows x0 y0 x1 ...)
+    G = np.zeros((K, b, 2, pl + r))
     if kind == "stretch":
         v = w @ R.transpose(0, 2, 1)
-        lin = [np.zeros((K, b, 2)), np.zeros((K, b, 2))]
-        lin[0][..., 0], lin[1][..., 1] = v[..., 0], v[..., 1]
+        G[:, :, 0, 0], G[:, :, 1, 1] = v[..., 0], v[..., 1]
     elif kind == "similarity":      # any affine map (the lattice takes any shape)
-        z = np.zeros((K, b))
-        lin = [np.stack([w[..., 0], z], -1), np.stack([w[..., 1], z], -1),
-               np.stack([z, w[..., 0]], -1), np.stack([z, w[..., 1]], -1)]
+        G[:, :, 0, 0], G[:, :, 0, 1] = w[..., 0], w[..., 1]
+        G[:, :, 1, 2], G[:, :, 1, 3] = w[..., 0], w[..., 1]
     else:
-        lin = [w, np.stack([-w[..., 1], w[..., 0]], -1)]
-    Gl = np.stack([c.reshape(K, 2 * b) for c in lin], -1)           # (K, 2b, pl)
-    pl, r = Gl.shape[-1], space.trans.shape[1]
-    G = np.concatenate([Gl, np.broadcast_to(space.trans, (K, 2 * b, r))], -1)
+        G[:, :, :, 0] = w
+        G[:, :, 0, 1], G[:, :, 1, 1] = -w[..., 1], w[..., 0]
+    G = G.reshape(K, 2 * b, pl + r)
+    G[:, :, pl:] = space.trans
     NtG = N.T @ G                                                    # (K, d, p)
     # G^T P G = G^T G - (N^T G)^T (N^T G);  G^T P x0 = G^T Px0
     Gt = G.transpose(0, 2, 1)
@@ -781,6 +796,11 @@ start's best so far."""
 _REACH = (-3, -2, -1, 1, 2, 3)
 """Every offset (in steps, from where a coordinate's moves begin) that :data:`_MOVES`
 can reach."""
+_SPAN = sum(abs(d) for d in _MOVES)
+_REACH_ROW = np.full(2 * _SPAN + 1, -1, dtype=np.int64)
+_REACH_ROW[np.array(_REACH) + _SPAN] = np.arange(len(_REACH))
+"""The row of :data:`_REACH` of each offset from ``-_SPAN`` to ``_SPAN`` (-1: none; any
+sequence of the moves stays within ``_SPAN``)."""
 
 
 def _refine_corners(space: BoundarySpace, kind: str, Wd: np.ndarray, starts: list,
@@ -853,18 +873,17 @@ def _replay_moves(cs: np.ndarray, score: np.ndarray) -> np.ndarray:
     begin.  Returns the index into ``_REACH`` of where each start ends, -1 where none of
     its moves was kept."""
     S = len(score)
-    where = {o: r for r, o in enumerate(_REACH)}
     off = np.zeros(S, dtype=np.int64)
     best = score.copy()
     cols = np.arange(S)
     for d in _MOVES:
         to = off + d
-        r = np.array([where.get(int(t), -1) for t in to])
+        r = _REACH_ROW[to + _SPAN]
         # offset 0 is where the moves began: never closer than the best so far
         cand = np.where(r >= 0, cs[np.maximum(r, 0), cols], np.inf)
         better = cand < best
         off[better], best[better] = to[better], cand[better]
-    return np.array([where.get(int(o), -1) for o in off])
+    return _REACH_ROW[off + _SPAN]
 
 
 def _match_vertices(space: BoundarySpace, kind: str, Wd: np.ndarray, s: Start, R: np.ndarray,
