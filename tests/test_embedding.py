@@ -381,3 +381,29 @@ def test_the_complex_form_is_found_exactly_for_the_rotation_groups(name):
         x = system.factorize(w).solve()
         A = system.matrix(w)
         assert np.abs(A @ x - system.rhs).max() < 1e-10
+
+
+def test_the_weights_check_names_what_is_wrong_and_passes_good_weights_as_they_are():
+    from escherkit.tile.tutte import MAX_WEIGHT_RATIO, tutte_system
+
+    mesh = ek.make_mesh("442", 4)
+    system = tutte_system(mesh, "442")
+    E = mesh.n_edges
+    good = np.random.default_rng(0).uniform(0.1, 0.9, E)
+    assert system.check_weights(good) is good                      # float64: as it is
+    assert np.array_equal(system.check_weights(good.astype(np.float32)),
+                          good.astype(np.float32))                 # other dtypes: float64
+    assert system.check_weights([1] * E).dtype == np.float64
+    mixed = good.copy()
+    mixed[:3] *= -1                                                # signs: |w| counts
+    assert system.check_weights(mixed) is not None
+    for value, match in ((np.nan, "finite"), (np.inf, "finite"), (0.0, "non-zero"),
+                         (0.9 * MAX_WEIGHT_RATIO * 2, "max"), (-np.inf, "finite")):
+        bad = good.copy()
+        bad[5] = value
+        with pytest.raises(ValueError, match=match):
+            system.check_weights(bad)
+    with pytest.raises(ValueError, match=rf"\({E},\)"):
+        system.check_weights(good[:-1])
+    with pytest.raises(ValueError, match="real"):
+        system.check_weights(good.astype(complex))

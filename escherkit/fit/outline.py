@@ -228,25 +228,44 @@ class _Arc:
 
     def __init__(self, P: np.ndarray, n: int):
         self.P, self.n = P, n
-        self.seg = np.roll(P, -1, axis=0) - P
+        self.seg = _next(P) - P
         self.length = np.sqrt((self.seg ** 2).sum(1))
         self.cum = np.concatenate([[0.0], np.cumsum(self.length)])
         self.step = self.cum[-1] / n
+        self.ticks = np.arange(n)
+        # (the coordinates apart, contiguous: two gathers of a column are quicker than one
+        # of the rows, and give the same numbers)
+        self.cols = [(np.ascontiguousarray(P[:, c]), np.ascontiguousarray(self.seg[:, c]))
+                     for c in (0, 1)]
 
-    def samples(self, phases: np.ndarray) -> np.ndarray:
-        """(k, n, 2): the n samples from each phase of ``phases`` (k,)."""
+    def complex_samples(self, phases: np.ndarray) -> np.ndarray:
+        """(k, n) complex: the n samples from each phase of ``phases`` (k,), x + iy."""
         L = self.cum[-1]
-        s = np.mod((phases[:, None] + np.arange(self.n)) * self.step, L)
+        s = np.mod((phases[:, None] + self.ticks) * self.step, L)
         idx = np.minimum(np.searchsorted(self.cum[1:], s, side="right"), len(self.P) - 1)
         frac = (s - self.cum[idx]) / np.maximum(self.length[idx], 1e-300)
-        return self.P[idx] + frac[..., None] * self.seg[idx]
+        (px, sx), (py, sy) = self.cols
+        return (px[idx] + frac * sx[idx]) + 1j * (py[idx] + frac * sy[idx])
+
+
+def _next(P: np.ndarray) -> np.ndarray:
+    """``np.roll(P, -1, axis=0)``: each row's next, the first after the last."""
+    out = np.empty_like(P)
+    out[:-1], out[-1] = P[1:], P[0]
+    return out
+
+
+def _previous(P: np.ndarray) -> np.ndarray:
+    """``np.roll(P, 1, axis=0)``: each row's previous, the last before the first."""
+    out = np.empty_like(P)
+    out[1:], out[0] = P[:-1], P[-1]
+    return out
 
 
 def _phase_scores(arc: _Arc, zw: np.ndarray, ww: float, phases) -> np.ndarray:
     """Distance of the outline of ``arc`` sampled from each phase of ``phases`` against
     the centred target samples ``zw`` (n,) complex of squared norm ``ww``."""
-    u = arc.samples(phases)
-    zu = u[..., 0] + 1j * u[..., 1]
+    zu = arc.complex_samples(phases)
     zu = zu - zu.mean(1, keepdims=True)
     return 1.0 - np.abs(zu.conj() @ zw) ** 2 / (np.sum(zu.real ** 2 + zu.imag ** 2, axis=1) * ww)
 
@@ -264,8 +283,7 @@ def best_phase(P, w, sub: int = 4, tol: float = 1e-5) -> tuple[float, float]:
     arc = _Arc(P, n)
     zw = w[:, 0] + 1j * w[:, 1]
     ww = float(np.sum(w ** 2))
-    u = arc.samples(np.arange(sub) / sub)
-    zu = u[..., 0] + 1j * u[..., 1]
+    zu = arc.complex_samples(np.arange(sub) / sub)
     zu = zu - zu.mean(1, keepdims=True)
     corr = np.fft.ifft(np.conj(np.fft.fft(zw)) * np.fft.fft(zu, axis=-1), axis=-1)
     scores = 1.0 - np.abs(corr) ** 2 / (np.sum(np.abs(zu) ** 2, axis=1)[:, None] * ww)
@@ -309,9 +327,11 @@ def procrustes_value_grad(P: np.ndarray, w: np.ndarray, n: int, phase: float):
     for the outline ``P`` (b, 2) sampled from ``phase`` against the centred target samples
     ``w`` (n, 2) (the phase held)."""
     b = len(P)
-    seg = np.roll(P, -1, axis=0) - P
+    seg = _next(P) - P
     length = np.sqrt((seg ** 2).sum(1) + 1e-30)
-    cum = np.concatenate([[0.0], np.cumsum(length)])
+    cum = np.empty(b + 1)
+    cum[0] = 0.0
+    np.cumsum(length, out=cum[1:])
     L = cum[-1]
     phase = float(phase) % n
     rel = (np.arange(n) + phase) / n                 # d s / d L before the wrap
@@ -329,19 +349,22 @@ def procrustes_value_grad(P: np.ndarray, w: np.ndarray, n: int, phase: float):
     c2 = re * re + im * im
     d = 1.0 - c2 / (A * B)
     # d d / d u (the mean drops out: w is centred, and so is uc)
-    dc2 = 2.0 * np.stack([re * w[:, 0] + im * w[:, 1], re * w[:, 1] - im * w[:, 0]], 1)
+    dc2 = np.empty_like(w)
+    dc2[:, 0] = re * w[:, 0] + im * w[:, 1]
+    dc2[:, 1] = re * w[:, 1] - im * w[:, 0]
+    dc2 *= 2.0
     gu = -dc2 / (A * B) + (2.0 * c2 / (A * A * B)) * uc
     # u_i = P_a + f_i seg_a, f_i = (s_i - cum_a) / len_a, s_i = rel_i L (mod L)
-    nxt = (idx + 1) % b
-    gP = np.zeros_like(P)
-    np.add.at(gP, idx, (1.0 - f)[:, None] * gu)
-    np.add.at(gP, nxt, f[:, None] * gu)
+    # (both ends of each sample's segment at once, in the order np.add.at would add them)
+    ends = np.concatenate([idx, (idx + 1) % b])
+    share = np.concatenate([(1.0 - f)[:, None] * gu, f[:, None] * gu])
+    gP = np.stack([np.bincount(ends, share[:, c], b) for c in (0, 1)], 1)
     gf = (gu * seg[idx]).sum(1) / length[idx]
     g_len = np.bincount(idx, weights=-gf * f, minlength=b)
     g_cum = np.bincount(idx, weights=-gf, minlength=b)       # cum_a = sum_{j<a} len_j
     g_len += np.cumsum(g_cum[::-1])[::-1] - g_cum + float(np.sum(gf * dsdL))
     g_seg = (g_len / length)[:, None] * seg
-    gP += np.roll(g_seg, 1, axis=0) - g_seg
+    gP += _previous(g_seg) - g_seg
     return d, gP
 
 
@@ -558,11 +581,20 @@ def thinness_value_grad(P: np.ndarray, width: float, angle: float = 0.0):
     b = len(P)
     value, g = 0.0, np.zeros_like(P)
     x, y = P[:, 0], P[:, 1]
-    ex, ey = np.roll(x, -1) - x, np.roll(y, -1) - y     # edge k: P_k + t E_k, t in [0, 1]
-    rx, ry = x[:, None] - x[None, :], y[:, None] - y[None, :]   # (vertex i, edge k)
-    t = np.clip((rx * ex + ry * ey) / (ex * ex + ey * ey + 1e-300), 0.0, 1.0)
-    dx, dy = rx - t * ex, ry - t * ey
-    near = (dx * dx + dy * dy < width * width) & _far_pairs(b)
+    ex, ey = _next(x) - x, _next(y) - y                  # edge k: P_k + t E_k, t in [0, 1]
+    rx, ry = np.subtract.outer(x, x), np.subtract.outer(y, y)   # (vertex i, edge k)
+    # (the (b, b) arrays worked on in place: the same numbers, fewer made)
+    t = rx * ex
+    t += ry * ey
+    t /= ex * ex + ey * ey + 1e-300
+    np.clip(t, 0.0, 1.0, out=t)
+    dx, dy = t * ex, t * ey
+    np.subtract(rx, dx, out=dx)
+    np.subtract(ry, dy, out=dy)
+    d2 = dx * dx
+    d2 += dy * dy
+    near = d2 < width * width
+    near &= _far_pairs(b)
     if near.any():
         vi, ek = np.nonzero(near)
         diff = np.stack([dx[vi, ek], dy[vi, ek]], axis=1)
@@ -579,7 +611,7 @@ def thinness_value_grad(P: np.ndarray, width: float, angle: float = 0.0):
                         - np.bincount(ek, (1.0 - tk[:, 0]) * u[:, k], b)
                         - np.bincount((ek + 1) % b, tk[:, 0] * u[:, k], b))
     if angle > 0:
-        u, v = np.roll(P, -1, axis=0) - P, np.roll(P, 1, axis=0) - P   # to next, to previous
+        u, v = _next(P) - P, _previous(P) - P           # to next, to previous
         cr = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
         dt = (u * v).sum(1)
         a = np.arctan2(cr, dt)

@@ -367,6 +367,12 @@ class TutteSystem:
         ``max|w| / min|w| <= MAX_WEIGHT_RATIO`` (1e12; beyond it the factorisation needs
         pivoting that takes seconds and the solution loses all accuracy)."""
         arr = np.asarray(w)
+        if arr.dtype == np.float64 and arr.shape == (self.n_edges,):
+            # the common case, in two reductions: positive, finite, within the ratio (a NaN
+            # fails the comparisons and goes on to the checks that name it)
+            lo, hi = float(arr.min()), float(arr.max())
+            if 0.0 < lo and hi < np.inf and hi / lo <= MAX_WEIGHT_RATIO:
+                return arr
         if arr.dtype == bool or np.iscomplexobj(arr) or not (
                 np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise ValueError(f"w: expected real weights, got dtype {arr.dtype}")
