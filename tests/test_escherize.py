@@ -687,3 +687,35 @@ def test_processes_and_threads_give_the_same_fit_as_one_worker_from_cold_caches(
     assert one[5] == ["check", "explore", "finish", "global", "results"]
     with pytest.raises(ValueError, match="workers"):
         FitConfig(workers=-1)
+
+
+def test_a_global_start_reads_only_the_boundary_space_from_the_disk_cache(tmp_path,
+                                                                         monkeypatch):
+    """Every group's global start needs only its boundary space: read from the cache
+    without the mesh and its Tutte system (which only the groups explored need), the same
+    arrays as the full set-up's; a cache file that does not fit is not taken."""
+    from escherkit.fit import escherize as E
+    from escherkit.fit import setup_cache
+
+    monkeypatch.setenv("ESCHERKIT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(E, "_SPACES", {})
+    f = FitConfig().mesh_faces
+    for group in ("632", "xx"):
+        made = E.fit_mesh(group, 7, f)
+        full = E.boundary_space(made, group)
+        E._setup.__wrapped__(group, 7, f)            # (stores the file)
+        monkeypatch.setattr(E, "_SPACES", {})
+        with monkeypatch.context() as m:             # no mesh, no system made
+            m.setattr(E, "_setup", lambda *a: pytest.fail("the full set-up was made"))
+            m.setattr(E, "tutte_system", lambda *a: pytest.fail("a system was made"))
+            space = E._space(group, 7, f)
+            assert E._space(group, 7, f) is space     # once per process
+        for name in ("loop", "x0", "N", "corner_pos", "rest_param", "Px0", "trans", "seg",
+                     "frac"):
+            assert np.array_equal(getattr(space, name), getattr(full, name)), name
+    z = setup_cache.load("632", 7, f, keys=E._SPACE_KEYS)
+    assert E._space_from_cache(ek.get_group("632"), {**z, "x0": np.zeros(5)}) is None
+    other = next(g for g in ek.group_names() if ek.get_group(g).n_sides != 4)
+    assert ek.get_group("632").n_sides == 4
+    assert E._space_from_cache(ek.get_group(other), z) is None    # another group's
+    assert setup_cache.load("632", 7, f, keys=("no such array",)) is None

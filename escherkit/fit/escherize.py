@@ -409,7 +409,46 @@ def _setup(group: str, resolution: int, faces: int = 0):
         mesh, space = found
     if len(tutte_system(mesh, g).roles.gauge):
         shared_circulation(mesh, g.name)
+    _SPACES.setdefault((group, resolution, faces), space)
     return mesh, space
+
+
+_SPACES: dict = {}
+_SPACE_KEYS = ("sides", "side_sizes", "x0", "N", "corner_pos", "rest_param")
+
+
+def _space(group: str, resolution: int, faces: int = 0) -> BoundarySpace:
+    """:func:`_setup`'s boundary space alone, all that a group's global start needs: read
+    from the disk cache without the mesh and its Tutte system, which only the groups
+    explored need (a worker process starts every group, and explores five); made by
+    :func:`_setup` where there is no cache, or already."""
+    key = (group, resolution, faces)
+    if key not in _SPACES:
+        g = get_group(group)
+        space = _space_from_cache(g, setup_cache.load(g.name, resolution, faces,
+                                                      keys=_SPACE_KEYS))
+        _SPACES.setdefault(key, space if space is not None else
+                           _setup(group, resolution, faces)[1])
+    return _SPACES[key]
+
+
+def _space_from_cache(g: GroupSpec, z: dict | None) -> BoundarySpace | None:
+    """The boundary space of the cached arrays ``z`` (:data:`_SPACE_KEYS`), or None where
+    there are none or they do not fit together (as :func:`_from_cache` checks them)."""
+    if z is None:
+        return None
+    try:
+        sizes = z["side_sizes"]
+        sides = np.split(z["sides"], np.cumsum(sizes)[:-1])
+        loop = np.concatenate([s[:-1] for s in sides])
+        b = len(loop)
+        if len(sides) != g.n_sides or z["x0"].shape != (2 * b,) or z["N"].ndim != 2 or \
+                z["N"].shape[0] != 2 * b or z["rest_param"].shape != (b,) or \
+                z["corner_pos"].ndim != 1:
+            return None
+        return BoundarySpace(loop, z["x0"], z["N"], z["corner_pos"], z["rest_param"])
+    except (KeyError, ValueError, TypeError, IndexError):
+        return None
 
 
 def _cache_arrays(mesh: TileMesh, space: BoundarySpace, system) -> dict:
@@ -996,7 +1035,7 @@ def _global_stage(target: np.ndarray, group: str, cfg: FitConfig, sampling=None)
         raise ValueError(f"group {g.name} has only mirrors: its tile cannot change shape; "
                          f"expected one of {', '.join(shape_groups())}")
     resolution = cfg.resolution_for(g)
-    space = _setup(g.name, resolution, cfg.graded_faces())[1]
+    space = _space(g.name, resolution, cfg.graded_faces())
     kind = lattice_kind(g) if cfg.lattice else "none"
     sampling = sampling or _target_sampling(target)
     starts = global_starts(space, kind, target, offsets=cfg.offsets,

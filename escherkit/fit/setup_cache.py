@@ -76,17 +76,18 @@ def _path(folder: Path, group: str, resolution: int, faces: int = 0) -> Path:
     return folder / f"setup-{name}-r{int(resolution)}{graded}-{code_key()}.npz"
 
 
-def load(group: str, resolution: int, faces: int = 0) -> dict | None:
+def load(group: str, resolution: int, faces: int = 0, keys=None) -> dict | None:
     """The arrays stored for ``group`` at ``resolution`` (and the graded interior of
     ``faces`` triangles, 0: the regular mesh) by this code, or None (no cache, no file,
-    or a file that cannot be read)."""
+    or a file that cannot be read).  ``keys``: only the arrays of these names (an npz is
+    read array by array), None where one is missing."""
     folder = cache_dir()
     if folder is None:
         return None
     path = _path(folder, group, resolution, faces)
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+            return {k: z[k] for k in (z.files if keys is None else keys)}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
         return None   # absent, truncated, not an npz
 
