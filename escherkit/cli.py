@@ -270,10 +270,13 @@ def _exit(code: int) -> None:
     streams are flushed, as at a normal exit, and then the process ends (``os._exit``)
     without the interpreter's teardown, which frees the hundreds of modules one by one:
     0.07-0.1 s of an escherize command here, for nothing (by then every file is closed
-    and every worker joined).  ``sys.exit`` where the interpreter has no way to run the
-    handlers first."""
+    and every worker joined).  ``sys.exit`` where a thread that is not a daemon still runs
+    (a normal exit waits for it) or the interpreter has no way to run the handlers
+    first."""
     run_handlers = getattr(atexit, "_run_exitfuncs", None)
-    if run_handlers is None:
+    waiting = [t for t in threading.enumerate()
+               if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if run_handlers is None or waiting:
         sys.exit(code)
     run_handlers()
     for stream in (sys.stdout, sys.stderr):

@@ -335,3 +335,20 @@ def test_numpy_extras_already_imported_are_left_alone():
     assert _startup.defer_numpy_extras(("numpy.testing",)) == []
     assert sys.modules["numpy.testing"] is numpy.testing
     assert _startup.defer_numpy_extras(("numpy.no_such_module",)) == []
+
+
+def test_the_fast_exit_waits_for_a_thread_that_is_not_a_daemon():
+    # a normal exit joins the threads that are not daemons: the command's end does too
+    # (it then exits as Python does), so their work is never cut short
+    code = ("import sys, threading, time\n"
+            "from escherkit import cli\n"
+            "def late():\n"
+            "    time.sleep(0.5)\n"
+            "    print('thread done', flush=True)\n"
+            "threading.Thread(target=late).start()\n"
+            "sys.argv = ['escherkit', 'groups']\n"
+            "cli.run()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith("thread done")
