@@ -321,11 +321,7 @@ def test_numpy_extras_deferred_on_start_and_whole_when_used():
             "import numpy.f2py\n"
             "print('used', callable(assert_array_equal), numpy.f2py.get_include().endswith("
             "'src'), type(t) is types.ModuleType)\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.split("\n")[:2] == ["lazy True True True", "used True True True"], \
-        done.stdout
+    assert _python(code).split("\n")[:2] == ["lazy True True True", "used True True True"]
 
 
 def test_numpy_extras_already_imported_are_left_alone():
@@ -348,7 +344,12 @@ def test_the_fast_exit_waits_for_a_thread_that_is_not_a_daemon():
             "threading.Thread(target=late).start()\n"
             "sys.argv = ['escherkit', 'groups']\n"
             "cli.run()\n")
+    assert _python(code).rstrip().endswith("thread done")
+
+
+def _python(code: str) -> str:
+    """The stdout of ``python -c code``, which must succeed."""
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.rstrip().endswith("thread done")
+    return done.stdout
