@@ -719,3 +719,22 @@ def test_a_global_start_reads_only_the_boundary_space_from_the_disk_cache(tmp_pa
     assert ek.get_group("632").n_sides == 4
     assert E._space_from_cache(ek.get_group(other), z) is None    # another group's
     assert setup_cache.load("632", 7, f, keys=("no such array",)) is None
+
+
+def test_the_cache_key_reads_pymetis_version_without_importing_it():
+    """The disk cache's key holds pymetis's version: from its installed metadata (a worker
+    need not import pymetis for it), the same string as the module's own."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from escherkit.fit import setup_cache\n"
+            "v = setup_cache._metis_version()\n"
+            "print(v, 'pymetis' in sys.modules)\n"
+            "import pymetis\n"
+            "print(getattr(pymetis, '__version__', None) or str(pymetis.version))\n")
+    pytest.importorskip("pymetis")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split("\n")
+    version, imported = out[0].split()
+    assert imported == "False" and version == out[1]

@@ -282,3 +282,28 @@ def test_render_mesh_looks_colours_up_in_chunks_that_change_nothing(monkeypatch)
     chunked = npr.render_mesh(px, mesh.faces, mesh.uv, tex, h, w)[0]
     assert (whole > 0).sum() > 37 * 10   # many chunks
     np.testing.assert_array_equal(chunked, whole)
+
+
+def test_a_flat_texture_gives_its_colour_and_one_texel_apart_is_looked_up(monkeypatch):
+    """A texture whose texels are all one colour per channel is sampled as that colour
+    (what the lookups give, to the last bit of a blend); one texel apart, anywhere, and
+    every lookup is made."""
+    from escherkit.pictures import _raster
+
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(-0.2, 1.2, (50, 2))
+    lod = rng.uniform(0.0, 5.0, 50)
+    flat = np.empty((3, 32, 32), np.float32)
+    flat[:] = np.array([0.9, 0.5, 0.25], np.float32)[:, None, None]
+    fast = _raster.sample_texture(flat, uv, lod)
+    assert fast.shape == (3, 50) and fast.dtype == np.float64
+    assert np.array_equal(fast, np.repeat(flat[:, 0, 0].astype(np.float64)[:, None], 50, 1))
+    with monkeypatch.context() as m:
+        m.setattr(_raster, "_flat_colour", lambda img: None)
+        np.testing.assert_allclose(_raster.sample_texture(flat, uv, lod), fast, rtol=1e-12)
+    odd = flat.copy()
+    odd[1, 7, 20] = 0.0           # (a texel the quick comparisons do not see)
+    assert _raster._flat_colour(odd) is None
+    near = _raster.sample_texture(odd, np.array([[20.5 / 32, 1 - 7.5 / 32]]), np.zeros(1))
+    assert near[1, 0] == 0.0 and near[0, 0] == np.float32(0.9)
+    assert _raster._flat_colour(np.zeros((1, 0, 0), np.float32)) is None

@@ -49,6 +49,7 @@ from ..data import target_path
 from ..data.picture import Picture, load_picture
 from ..groups import GroupSpec, get_group
 from ..io.runfolder import RunLock, refuse_existing_run
+from ..pictures.export import prepare_png
 from ..tile.checks import TileReport, check_tile
 from ..tile.inverse import tile_parameters
 from ..tile.mesh import TileMesh, mesh_arrays
@@ -456,6 +457,7 @@ def save_fit(fit, out_dir, target=None, table=None, picture: Picture | None = No
             # fit's mesh as for the clean one, so it is drawn beside the re-triangulation
             _, deformed, tile = _fit_tile(fit)
             flat = np.full((1, texture_size, texture_size), FLAT_GREY, dtype=np.float32)
+            prepare_png()   # (this process writes PNGs too: the forked one need not)
             tiling = stack.enter_context(beside(
                 results._tiling_png, (fit.mesh, tile, flat, deformed, float(fit.phi),
                                       tiling_size, "proper"), parallel))

@@ -61,13 +61,25 @@ def code_key() -> str:
     h = hashlib.sha256(f"format {_FORMAT}".encode())
     for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    h.update(f"numpy {np.__version__} scipy {scipy.__version__} pymetis {_metis_version()}"
+             .encode())
+    return h.hexdigest()[:16]
+
+
+def _metis_version() -> str:
+    """pymetis's version, from its installed metadata where there is some (a worker
+    process then need not import it: 0.01 s), else from the module; "none" without it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pymetis")
+    except (PackageNotFoundError, ValueError):
+        pass
     try:
         import pymetis
-        metis = getattr(pymetis, "__version__", None) or str(getattr(pymetis, "version", "?"))
     except ImportError:
-        metis = "none"
-    h.update(f"numpy {np.__version__} scipy {scipy.__version__} pymetis {metis}".encode())
-    return h.hexdigest()[:16]
+        return "none"
+    return getattr(pymetis, "__version__", None) or str(getattr(pymetis, "version", "?"))
 
 
 def _path(folder: Path, group: str, resolution: int, faces: int = 0) -> Path:

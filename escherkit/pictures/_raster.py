@@ -399,6 +399,10 @@ def sample_texture(tex, uv, lod, levels: list[np.ndarray] | None = None) -> np.n
     Returns
     -------
     ndarray, float64, shape (C, ...)
+
+    A flat texture (every texel of each channel the same: an outline tile's grey) gives
+    its colour everywhere without the lookups (the lookups give it too, but for a
+    blend's rounding in the last bit).
     """
     levels = mip_pyramid(tex) if levels is None else levels
     uv = np.asarray(uv, dtype=np.float64)
@@ -407,6 +411,9 @@ def sample_texture(tex, uv, lod, levels: list[np.ndarray] | None = None) -> np.n
         raise ValueError(f"uv, lod: expected shapes (..., 2) and (...), "
                          f"got {uv.shape} and {lod.shape}")
     shape = lod.shape
+    colour = _flat_colour(levels[0])
+    if colour is not None:
+        return np.repeat(colour[:, None], lod.size, axis=1).reshape(len(colour), *shape)
     gx = (2.0 * uv[..., 0] - 1.0).reshape(-1)
     gy = (1.0 - 2.0 * uv[..., 1]).reshape(-1)
     lam = np.clip(lod.reshape(-1), 0.0, float(len(levels) - 1))
@@ -423,6 +430,21 @@ def sample_texture(tex, uv, lod, levels: list[np.ndarray] | None = None) -> np.n
             out[:, at] += np.take(weight, at) * grid_sample(level, np.take(gx, at),
                                                             np.take(gy, at), "border")
     return out.reshape(out.shape[0], *shape)
+
+
+def _flat_colour(img: np.ndarray) -> np.ndarray | None:
+    """(C,) float64: the colour of a texture (C, H, W) whose texels of each channel are
+    all the same, else None (a few texels compared first: a picture is told in
+    microseconds)."""
+    if img.size == 0:
+        return None
+    first = img[:, :1, :1]
+    if not (np.array_equal(img[:, -1:, -1:], first)
+            and np.array_equal(img[:, img.shape[1] // 2:img.shape[1] // 2 + 1, :1], first)):
+        return None
+    if not np.all(img == first):
+        return None
+    return img[:, 0, 0].astype(np.float64)
 
 
 # ---------------------------------------------------------------- the mesh

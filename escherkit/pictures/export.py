@@ -63,6 +63,14 @@ def _as_uint8(image) -> np.ndarray:
     return np.round(np.clip(image, 0.0, 1.0) * 255).astype(np.uint8)
 
 
+def prepare_png() -> None:
+    """Import PIL and its format plugins now (0.03 s, once per process), as the first PNG
+    would: done before a process forks, its children write PNGs without it."""
+    from PIL import Image
+
+    Image.preinit()
+
+
 def png_bytes(image) -> bytes:
     """PNG file contents of ``image`` (see :func:`save_png`)."""
     from PIL import Image
