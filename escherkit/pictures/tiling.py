@@ -542,8 +542,14 @@ def copies_meeting(group: GroupSpec, V: np.ndarray, canonical: np.ndarray, phi: 
     meets the window ``extent`` of the shown frame."""
     xmin, xmax, ymin, ymax = extent
     maps = shown_maps(canonical, phi)
-    P = np.einsum("kij,nj->kni", maps[:, :, :2], V) + maps[:, None, :, 2]
-    lo, hi = P.min(axis=1), P.max(axis=1)
+    # the copies share a few linear parts (the group's turns and mirrors): the tile's box
+    # under each once, then moved (rounding is monotonic: the same box as each copy's
+    # own points give)
+    lin, which = np.unique(maps[:, :, :2].reshape(len(maps), 4), axis=0, return_inverse=True)
+    P = np.einsum("kij,nj->kni", lin.reshape(-1, 2, 2), V)
+    which = which.ravel()
+    lo = P.min(axis=1)[which] + maps[:, :, 2]
+    hi = P.max(axis=1)[which] + maps[:, :, 2]
     keep = (hi[:, 0] >= xmin) & (lo[:, 0] <= xmax) & (hi[:, 1] >= ymin) & (lo[:, 1] <= ymax)
     return np.flatnonzero(keep)
 
