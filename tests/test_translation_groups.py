@@ -206,3 +206,17 @@ def test_the_balanced_inverse_gives_the_tile_back_on_either_solver(name, backend
     np.testing.assert_allclose(x, [3.0, 0.0, 3.0], atol=1e-9)
     x, message = inverse.solve_lp(np.zeros(2), np.array([[1.0, 1.0]]), 1.0, np.inf)
     assert x is None and "nfeasible" in message
+
+
+def test_linear_programs_fall_back_to_scipy_where_highspy_is_of_another_shape(monkeypatch):
+    """highspy bindings without the calls the inverse makes (another version's): the
+    programs go to scipy.optimize, with the same optimum."""
+    import types
+
+    from escherkit.tile import inverse
+
+    monkeypatch.setitem(sys.modules, "highspy", types.ModuleType("highspy"))  # empty
+    A = np.array([[1.0, 1.0, -1.0]])
+    x, message = inverse.solve_lp([1.0, 2.0, 0.0], A, [0.0, 0.0, 3.0], [np.inf, np.inf, 3.0])
+    np.testing.assert_allclose(x, [3.0, 0.0, 3.0], atol=1e-9)
+    assert "HiGHS" in message or "success" in message.lower()

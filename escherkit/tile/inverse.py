@@ -44,7 +44,10 @@ def solve_lp(cost, A_eq, lower, upper, solver: str = "choose", options: dict | N
     except ImportError:
         highspy = None
     if highspy is not None:
-        return _highspy_lp(highspy, cost, A, lower, upper, solver, options or {})
+        try:
+            return _highspy_lp(highspy, cost, A, lower, upper, solver, options or {})
+        except (AttributeError, TypeError):   # bindings of another shape: SciPy's
+            pass
     from scipy.optimize import linprog
 
     method = {"choose": "highs", "ipm": "highs-ipm"}[solver]
