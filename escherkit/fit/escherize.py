@@ -434,7 +434,7 @@ def _space(group: str, resolution: int, faces: int = 0) -> BoundarySpace:
 
 def _space_from_cache(g: GroupSpec, z: dict | None) -> BoundarySpace | None:
     """The boundary space of the cached arrays ``z`` (:data:`_SPACE_KEYS`), or None where
-    there are none or they do not fit together (as :func:`_from_cache` checks them)."""
+    there are none or they do not fit together (:func:`_from_cache` reads the rest)."""
     if z is None:
         return None
     try:
@@ -469,25 +469,20 @@ def _cache_arrays(mesh: TileMesh, space: BoundarySpace, system) -> dict:
 def _from_cache(g: GroupSpec, resolution: int, z: dict | None):
     """``(mesh, space)`` from the cached arrays ``z`` (their system given its ordering),
     or None where there are none or they do not fit together."""
-    if z is None:
+    space = _space_from_cache(g, z)
+    if space is None:
         return None
     try:
-        sizes = z["side_sizes"]
-        sides = tuple(np.split(z["sides"], np.cumsum(sizes)[:-1]))
+        sides = tuple(np.split(z["sides"], np.cumsum(z["side_sizes"])[:-1]))
         mesh = TileMesh(vertices=z["vertices"], faces=z["faces"], uv=z["uv"], sides=sides,
                         corners=z["corners"], edges=z["edges"], group=g.name,
                         resolution=int(z["resolution"]), remeshed=bool(z["remeshed"]))
-        loop = mesh.boundary_loop
-        b = len(loop)
-        if len(sides) != g.n_sides or z["x0"].shape != (2 * b,) or z["N"].ndim != 2 or \
-                z["N"].shape[0] != 2 * b or z["rest_param"].shape != (b,) or \
-                z["corner_pos"].shape != (len(mesh.corners),) or \
+        if space.corner_pos.shape != (len(mesh.corners),) or \
                 z["cost_names"].shape != z["cost_values"].shape:
             return None
         system = tutte_system(mesh, g)
         system.set_ordering(str(z["ordering"]), z["perm"], dict(zip(
             (str(k) for k in z["cost_names"]), (int(v) for v in z["cost_values"]))))
-        space = BoundarySpace(loop, z["x0"], z["N"], z["corner_pos"], z["rest_param"])
     except (KeyError, ValueError, TypeError, IndexError):
         return None
     return mesh, space

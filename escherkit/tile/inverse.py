@@ -279,15 +279,30 @@ def balanced_weights(system, V, circulation):
     """Balanced drift-free weights for V: ``w >= 1`` with ``w - w_reverse = 2 C phi``
     (``C`` = ``circulation``, see :func:`escherkit.tile.embedding.circulation_matrix``), from a
     linear program.  Returns ``(w, phi)`` or ``None`` when there are none."""
+    x, _ = _balanced_program(system, V, circulation)
+    E = circulation.shape[0]
+    return None if x is None else (x[:E], x[E:])
+
+
+def _balanced_program(system, V, circulation):
+    """The linear program of :func:`balanced_weights`, the smallest such weights:
+    ``(x, message)``, ``x`` = (w, phi) or None.  The variables are the directed weights
+    (each >= 1: a bound) and phi; the balance is one equation per undirected edge,
+    ``w_ij - w_ji = 2 (C phi)_ij`` (``C`` is antisymmetric: the reverse edge's equation is
+    the same).  As bounds, HiGHS solves it 2.4x faster than with the 2E rows
+    ``a +- c >= 1`` of the symmetric part ``a`` (0.23 s against 0.57 s for a saved tile of
+    3,420 edges)."""
     M = harmonic_matrix(system, V)
     E, F = circulation.shape
-    D = sp.eye(E, format="csr") - sp.csr_matrix((np.ones(E), (np.arange(E), system.reverse)),
-                                                shape=(E, E))
+    rev = system.reverse
+    und = np.nonzero(np.arange(E) < rev)[0]
+    U = len(und)
+    pairs = sp.csr_matrix((np.r_[np.ones(U), -np.ones(U)], (np.r_[np.arange(U), np.arange(U)],
+                                                             np.r_[und, rev[und]])), shape=(U, E))
     A = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], F))]),
-                   sp.hstack([D, -2 * circulation])]).tocsr()
-    cost = np.concatenate([np.ones(E), np.zeros(F)])  # the smallest such weights
-    x, _ = solve_lp(cost, A, np.r_[np.ones(E), np.full(F, -np.inf)], np.inf)
-    return None if x is None else (x[:E], x[E:])
+                   sp.hstack([pairs, -2.0 * sp.csr_matrix(circulation)[und]])]).tocsr()
+    return solve_lp(np.r_[np.ones(E), np.zeros(F)], A, np.r_[np.ones(E), np.full(F, -np.inf)],
+                    np.inf, solver="ipm")
 
 
 def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.01):
@@ -297,9 +312,9 @@ def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.
 
     The balanced weights are ``w = S + g(c) + c`` with ``S`` the symmetric weights of
     theta, ``c = C @ potential`` and ``g(c) = sqrt(c^2 + d^2) - d`` even, so
-    ``(w + w_rev) / 2 = S + g(c)`` and ``(w - w_rev) / 2 = c``.  A linear program finds
-    balanced drift-free weights ``w`` that V solves, ``w - w_rev = 2 C phi``, with
-    ``min(w_ij, w_ji) >= 1`` and the smallest sum;
+    ``(w + w_rev) / 2 = S + g(c)`` and ``(w - w_rev) / 2 = c``.  The linear program of
+    :func:`balanced_weights` finds balanced drift-free weights ``w`` that V solves,
+    ``w - w_rev = 2 C phi``, with ``min(w_ij, w_ji) >= 1`` and the smallest sum;
     one factor ``s`` then puts every ``S = s (w + w_rev) / 2 - g(s c)`` inside the
     range (the equations are homogeneous in w: ``s w`` gives the same tile).  ValueError
     when the tile needs a wider spread of weights than ``weight_range`` holds.
@@ -307,27 +322,14 @@ def balanced_theta(system, V, circulation, weight_range=None, margin: float = 0.
     weight_range = WEIGHT_RANGE if weight_range is None else weight_range
     lo, span = weight_range_bounds(weight_range)
     hi = lo + span
-    M = harmonic_matrix(system, V)
-    E, F = circulation.shape
+    E = circulation.shape[0]
     rev = system.reverse
-    # the variables: the directed weights w (each >= 1: a bound) and phi; the balance is
-    # one equation per undirected edge, w_ij - w_ji = 2 (C phi)_ij.  (The same program
-    # as in a = (w + w_rev) / 2 and phi, with the 2E rows a +- c >= 1; as bounds HiGHS
-    # solves it 2.4x faster: 0.23 s against 0.57 s for a saved tile of 3,420 edges.)
-    und = np.nonzero(np.arange(E) < rev)[0]
-    U = len(und)
-    C = sp.csr_matrix(circulation)
-    pairs = sp.csr_matrix((np.r_[np.ones(U), -np.ones(U)], (np.r_[np.arange(U), np.arange(U)],
-                                                             np.r_[und, rev[und]])), shape=(U, E))
-    A_eq = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], F))]),
-                      sp.hstack([pairs, -2.0 * C[und]])]).tocsr()
-    x, message = solve_lp(np.r_[np.ones(E), np.zeros(F)], A_eq,
-                          np.r_[np.ones(E), np.full(F, -np.inf)], np.inf, solver="ipm")
+    x, message = _balanced_program(system, V, circulation)
     if x is None:
         raise ValueError("V: expected a valid tile of the group, got one that no balanced "
                          f"drift-free weights reproduce (linear program: {message})")
     w, phi = x[:E], x[E:]
-    c = C @ phi      # (exactly antisymmetric, where w - w_rev meets it to round-off)
+    c = circulation @ phi   # (exactly antisymmetric; w - w_rev meets it to round-off)
     a = 0.5 * (w + w[rev])
     w = a + c        # w_ij = a + c_ij, w_ji = a - c_ij
     # S(s) = s a - g(s c) lies in [s (a - |c|), s a] = [s min(w, w_rev), s a]
