@@ -130,6 +130,13 @@ def _add_escherize(sub) -> None:
     e.add_argument("--mesh-faces", type=int, default=FitConfig.mesh_faces,
                    help="fit: triangles of the graded mesh's interior inside the fine "
                         "boundary, 0 for the group's regular mesh (default: %(default)s)")
+    e.add_argument("--starts", type=int, default=FitConfig.starts,
+                   help="fit: global starts explored per group (default: %(default)s)")
+    e.add_argument("--finish", type=int, default=FitConfig.finish,
+                   help="fit: runs refined to the end, the closest after the exploration "
+                        "over all groups; 0 for the best of each group. More starts and "
+                        "runs find closer tiles, slower: --starts 6 --finish 8 takes about "
+                        "1.4x the fit's time (default: %(default)s)")
     _common(e, steps=400, size=128, batch=1, mesh=24)
     e.set_defaults(group="auto", steps=None, mesh_resolution=None,
                    weight_range=[0.005, 0.995], texture_size=128)
@@ -419,7 +426,7 @@ def _escherize(args) -> int:
         config = FitConfig(mesh_resolution=args.mesh_resolution, seed=args.seed,
                            weight_range=tuple(args.weight_range),
                            lattice=not args.fixed_lattice, mesh_faces=args.mesh_faces,
-                           **kw)
+                           starts=args.starts, finish=args.finish, **kw)
 
         def progress(row):
             if not row["refined"]:
