@@ -128,6 +128,8 @@ def _one_line_error(capsys, *words):
     (["--steps", "-3"], ["steps: expected a non-negative int, got -3"]),
     (["--mesh-resolution", "2000"], ["mesh_resolution: expected at most 256, got 2000"]),
     (["--resolution", "100000"], ["render_size: expected at most 2048, got 100000"]),
+    (["--starts", "0"], ["starts: expected a positive int, got 0"]),
+    (["--finish", "-1"], ["finish: expected a non-negative int, got -1"]),
 ])
 def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, words):
     rc = main(["escherize", "--target", "bird", "--out", str(tmp_path / "x"), *TINY, *extra])
@@ -151,24 +153,14 @@ def test_the_fit_mesh_is_chosen_on_the_command_line(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("extra, words", [
-    (["--starts", "0"], ["starts: expected a positive int, got 0"]),
-    (["--finish", "-1"], ["finish: expected a non-negative int, got -1"]),
-])
-def test_the_search_effort_is_chosen_on_the_command_line(tmp_path, capsys, extra, words):
-    """--starts and --finish reach the fit (saved as its config); a bad count is a one-line
-    error before anything is written."""
+def test_the_search_effort_is_chosen_on_the_command_line(tmp_path):
+    """--starts and --finish reach the fit (saved as its config; bad counts are among the
+    one-line errors above)."""
     out = tmp_path / "effort"
     assert main(["escherize", "--target", "bird", "--groups", "2222,632", "--steps", "2",
                  "--starts", "2", "--finish", "3", "--out", str(out)]) == 0
     cfg = json.loads((out / "result.json").read_text())["fit_config"]
     assert (cfg["starts"], cfg["finish"]) == (2, 3)
-    capsys.readouterr()
-    rc = main(["escherize", "--target", "bird", "--group", "2222", *extra,
-               "--out", str(tmp_path / "x")])
-    assert rc == 2
-    _one_line_error(capsys, *words)
-    assert not (tmp_path / "x").exists()
 
 
 def test_cuda_without_cuda_is_a_clear_error(tmp_path, capsys):
