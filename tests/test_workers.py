@@ -69,10 +69,14 @@ def test_a_failing_job_raises_its_error_in_the_caller(mode):
 
 @linux_only
 def test_ctrl_c_stops_the_workers_and_reaches_the_caller():
-    # Ctrl-C reaches the parent (the workers ignore it) while it waits for their jobs
+    # Ctrl-C reaches the parent (the workers ignore it) while it waits for their jobs, and
+    # at once: the jobs take 4 s (39 of 0.2 s on 2 workers), a signal that the kernel
+    # hands to one of the pool's threads used to wait for all of them
+    clock = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
         with worker_pool(2, "processes") as pool:
             pool.map(_interrupts_the_parent, list(range(40)))
+    assert time.perf_counter() - clock < 2.0
     assert multiprocessing.active_children() == []
 
 

@@ -47,6 +47,10 @@ MODES = ("auto", "processes", "threads")
 SWITCH_INTERVAL = 2e-4
 """The GIL switch interval (s) while threads run jobs (Python's default is 5 ms)."""
 
+WAKE = 0.05
+"""How often (s) the parent wakes while it waits for a process pool's jobs, so that a
+Ctrl-C reaches it within that time, not only once the jobs are done."""
+
 
 def _can_fork() -> bool:
     return ("fork" in multiprocessing.get_all_start_methods()
@@ -102,7 +106,15 @@ class Workers:
             it = self._pool.map(fn, items)
             return lambda: list(it)
         pending = self._pool.map_async(fn, items, chunksize=1)
-        return pending.get
+
+        def wait():
+            # in short waits: a Ctrl-C that the kernel hands to one of the pool's own
+            # threads only sets Python's flag, which this thread reads when it wakes
+            while not pending.ready():
+                pending.wait(WAKE)
+            return pending.get()
+
+        return wait
 
     def map(self, fn, items: list) -> list:
         """``[fn(x) for x in items]`` on the workers, in order of ``items``."""
